@@ -16,6 +16,7 @@ CASES = [
     ('inflasense_camera.node', 'encoding:=rgb16', 'encoding'),
     ('inflasense_features.node', 'S:=0', 'S'),
     ('inflasense_features.node', 'S:=nan', 'S'),
+    ('inflasense_features.node', 'threads:=3', 'threads'),
     ('inflasense_estimator.node', "model_path:=''", 'model_path'),
     ('inflasense_estimator.node', 'model_path:=/no/such/model.npz', 'model.npz'),
     ('inflasense_tof.node', 'rate_hz:=-10.0', 'rate_hz'),

@@ -22,7 +22,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from inflasense_bringup.bagio import BagError, BagReader
-from inflasense_features.features import FeatureError, extract_features, n_features
+from inflasense_features.features import (
+    FeatureError,
+    TwoThreadFeatures,
+    extract_features,
+    n_features,
+)
 from inflasense_features.reference import extract_features_reference
 
 FAST = settings(max_examples=60, deadline=None,
@@ -70,6 +75,26 @@ def test_features_of_any_image_are_finite_bounded_and_equal_the_reference(img, S
     # bits; the binary images (A, D, E, C, M) must agree exactly.
     np.testing.assert_allclose(f[:S * S], ref[:S * S], rtol=0, atol=1e-9)
     assert np.array_equal(f[S * S:], ref[S * S:]), (h, w, S)
+
+
+@pytest.fixture(scope='module')
+def two_threads():
+    two = TwoThreadFeatures()
+    yield two
+    two.close()
+
+
+@FAST
+@given(img=images(), S=st.integers(1, 4), share=st.floats(0.1, 0.9))
+def test_two_thread_features_equal_one_thread_bit_for_bit(two_threads, img, S, share):
+    # the strips' halos must make the split invisible: any size, any split row, any content
+    two_threads.top_share = share
+    h, w = img.shape[:2]
+    if h < S or w < S:
+        with pytest.raises(FeatureError, match='smaller than'):
+            two_threads(img, S)
+        return
+    assert np.array_equal(two_threads(img, S), extract_features(img, S)), (h, w, S, share)
 
 
 # -- bags -------------------------------------------------------------------------------------

@@ -7,7 +7,7 @@ from collections.abc import Callable
 import cv2
 import numpy as np
 
-from .features import extract_features
+from .features import TwoThreadFeatures, extract_features
 from .reference import extract_features_area, extract_features_reference
 
 
@@ -41,13 +41,28 @@ def _time_ms(fn: Callable[[], object], repeat: int, clock: Callable[[], float] =
     return min(best)
 
 
+def machine_probe_ms(repeat: int = 20) -> float:
+    """ms of one fixed job (a 57 x 57 float Gaussian of 640 x 480, one thread): the same code
+    every run, so a slow figure elsewhere can be told from a slow machine (this shared 2-core
+    machine was seen at 2.1 and at 3.2-4.3 ms within an hour)."""
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        f = np.random.default_rng(0).random((480, 640), dtype=np.float32)
+        return round(_time_ms(lambda: cv2.GaussianBlur(f, (57, 57), 0), repeat), 3)
+    finally:
+        cv2.setNumThreads(threads)
+
+
 def features_benchmark(repeat: int = 50, S: int = 3) -> dict:
     """ms per 640x480 mono8 frame on one OpenCV thread: ours, the exact reference, INTER_AREA.
 
     Returns:
         dict with ``features_ms``, ``reference_ms``, ``inter_area_ms``, ``equal_to_reference``
         (bit-identical vectors) and ``inter_area_max_diff`` (640 and 480 divide by S = 1, 2, 4
-        but not by 3, so INTER_AREA differs from the contract at S = 3).
+        but not by 3, so INTER_AREA differs from the contract at S = 3); ``two_thread_ms``:
+        wall time of features_node's default (:class:`TwoThreadFeatures`, two threads, the
+        same vector: ``two_thread_equal``).
     """
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
@@ -56,6 +71,12 @@ def features_benchmark(repeat: int = 50, S: int = 3) -> dict:
         ours = extract_features(img, S)
         ref = extract_features_reference(img, S)
         area = extract_features_area(img, S)
+        two = TwoThreadFeatures()
+        try:
+            two_equal = bool(np.array_equal(two(img, S), ours))
+            two_ms = round(_time_ms(lambda: two(img, S), repeat), 3)
+        finally:
+            two.close()
         return {
             'S': S,
             'frame': '640x480 mono8',
@@ -71,6 +92,8 @@ def features_benchmark(repeat: int = 50, S: int = 3) -> dict:
                                                max(5, repeat // 5), time.process_time), 3),
             'equal_to_reference': bool(np.array_equal(ours, ref)),
             'inter_area_max_diff': float(np.abs(area - ref).max()),
+            'two_thread_ms': two_ms,
+            'two_thread_equal': two_equal,
         }
     finally:
         cv2.setNumThreads(threads)

@@ -22,6 +22,7 @@ threshold. Every region sum is an exact integer, so the result equals a plain fl
 from __future__ import annotations
 
 from collections.abc import Iterable
+from concurrent.futures import ThreadPoolExecutor
 
 import cv2
 import numpy as np
@@ -68,14 +69,44 @@ def grayscale(image: np.ndarray) -> np.ndarray:
     raise FeatureError(f'expected an (H, W) or (H, W, 3) image, got shape {image.shape}')
 
 
+def _adaptive(gray: np.ndarray) -> np.ndarray:
+    return cv2.adaptiveThreshold(gray, 255, cv2.ADAPTIVE_THRESH_GAUSSIAN_C, cv2.THRESH_BINARY,
+                                 ADAPTIVE_BLOCK, ADAPTIVE_C)
+
+
+#: Rows of context the adaptive threshold's Gaussian reaches on each side of a pixel.
+ADAPTIVE_HALO = ADAPTIVE_BLOCK // 2
+
+
+def adaptive_rows(gray: np.ndarray, out: np.ndarray, r0: int, r1: int) -> None:
+    """Rows ``r0 .. r1 - 1`` of A into ``out``, from a strip of ``gray`` with the blur's halo.
+
+    The Gaussian reaches ``ADAPTIVE_HALO`` rows, so with that many real rows on each side (or
+    the image's own border) those rows equal the whole image's A bit for bit: OpenCV filters a
+    row the same way whatever rows surround the strip (tested on random sizes and contents).
+    """
+    h = gray.shape[0]
+    s0, s1 = max(r0 - ADAPTIVE_HALO, 0), min(r1 + ADAPTIVE_HALO, h)
+    out[r0:r1] = _adaptive(gray[s0:s1])[r0 - s0:r1 - s0]
+
+
 def binary_filters(gray: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """A, D, E, C of the contract (each uint8, 0 or 255) from the grayscale image."""
-    a = cv2.adaptiveThreshold(gray, 255, cv2.ADAPTIVE_THRESH_GAUSSIAN_C, cv2.THRESH_BINARY,
-                              ADAPTIVE_BLOCK, ADAPTIVE_C)
+    a = _adaptive(gray)
+    return _after_adaptive(gray, a)
+
+
+def _after_adaptive(gray: np.ndarray, a: np.ndarray, c: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     d = cv2.dilate(a, MORPH_KERNEL)
     e = cv2.erode(a, MORPH_KERNEL)
-    c = cv2.Canny(gray, CANNY_LOW, CANNY_HIGH, apertureSize=CANNY_APERTURE)
+    if c is None:
+        c = _canny(gray)
     return a, d, e, c
+
+
+def _canny(gray: np.ndarray) -> np.ndarray:
+    return cv2.Canny(gray, CANNY_LOW, CANNY_HIGH, apertureSize=CANNY_APERTURE)
 
 
 def region_bounds(n: int, S: int) -> list[int]:
@@ -132,6 +163,48 @@ def extract_features(image: np.ndarray, S: int = 3) -> np.ndarray:
     gray = grayscale(image)
     _check_grid(gray.shape, S)
     return _pool(gray, binary_filters(gray), int(S))
+
+
+class TwoThreadFeatures:
+    """:func:`extract_features` on two threads, the same vector bit for bit, less latency.
+
+    The adaptive threshold (two thirds of the work: a 57 x 57 float Gaussian that OpenCV runs
+    on one thread) is split into a top and a bottom strip, each with the blur's halo
+    (:func:`adaptive_rows`); a worker thread does the bottom strip while the calling thread does
+    the top one and Canny, so both finish together. OpenCV releases the GIL in its calls.
+    For features_node, where latency counts; the single-core figure of ``inflasense bench`` is
+    :func:`extract_features`.
+
+    Args:
+        top_share: fraction of the rows the calling thread thresholds (it also runs Canny).
+    """
+
+    #: images with fewer rows than this are done on one thread (the halos would dominate)
+    MIN_ROWS = 8 * ADAPTIVE_HALO
+
+    def __init__(self, top_share: float = 0.36) -> None:
+        self.top_share = float(top_share)
+        self._worker = ThreadPoolExecutor(1, thread_name_prefix='features')
+
+    def __call__(self, image: np.ndarray, S: int = 3) -> np.ndarray:
+        gray = grayscale(image)
+        _check_grid(gray.shape, S)
+        h = gray.shape[0]
+        if h < self.MIN_ROWS:
+            return _pool(gray, binary_filters(gray), int(S))
+        split = int(round(h * self.top_share))
+        a = np.empty_like(gray)
+        bottom = self._worker.submit(adaptive_rows, gray, a, split, h)
+        try:
+            adaptive_rows(gray, a, 0, split)
+            c = _canny(gray)
+        finally:
+            bottom.result()     # never leave the worker writing into a dropped array
+        return _pool(gray, _after_adaptive(gray, a, c), int(S))
+
+    def close(self) -> None:
+        """Stop the worker thread."""
+        self._worker.shutdown(wait=True)
 
 
 def extract_features_multi(image: np.ndarray, sizes: Iterable[int] = (1, 2, 3, 4)

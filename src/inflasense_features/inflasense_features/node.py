@@ -4,6 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+import cv2
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import Image
@@ -14,7 +15,7 @@ from inflasense_common.images import ImageError, array_to_image, image_to_array
 from inflasense_common.node_main import run_node
 from inflasense_common.params import check, declare_config
 
-from .features import FeatureError, extract_features, features_to_blocks
+from .features import FeatureError, TwoThreadFeatures, extract_features, features_to_blocks
 
 
 @dataclass(frozen=True)
@@ -26,9 +27,13 @@ class FeaturesConfig:
         'description': 'expected image width (px); 0 accepts any'})
     height: int = field(default=480, metadata={
         'description': 'expected image height (px); 0 accepts any'})
+    threads: int = field(default=2, metadata={
+        'description': 'threads per image: 2 splits the adaptive threshold (same features, '
+                       'less latency), 1 runs it all on the callback thread'})
 
     def validate(self) -> None:
         check(1 <= self.S <= 16, 'S', 'an integer in 1..16', self.S)
+        check(self.threads in (1, 2), 'threads', '1 or 2', self.threads)
         check(self.width >= 0, 'width', '>= 0', self.width)
         check(self.height >= 0, 'height', '>= 0', self.height)
 
@@ -42,11 +47,17 @@ class FeaturesNode(Node):
         self.rate = RateCounter()
         self.rejected = 0
         self.last_error = ''
+        self._extract = extract_features
+        if self.cfg.threads == 2:
+            # our own two threads: OpenCV's pool on top of them would only contend for the cores
+            cv2.setNumThreads(1)
+            self._extract = self._two = TwoThreadFeatures()
         self._pub = self.create_publisher(Image, '/features', qos('/features'))
         self.create_subscription(Image, '/camera/image_raw', self._on_image,
                                  qos('/camera/image_raw'))
         self._diag = Diagnostics(self, self._status)
-        self.get_logger().info(f'features_node ready: S={self.cfg.S}')
+        self.get_logger().info(f'features_node ready: S={self.cfg.S}, '
+                               f'{self.cfg.threads} thread(s) per image')
 
     def _check_size(self, arr: np.ndarray) -> None:
         h, w = arr.shape[:2]
@@ -59,7 +70,7 @@ class FeaturesNode(Node):
             if msg.encoding not in ('mono8', 'bgr8'):
                 raise ImageError(f'encoding {msg.encoding!r}, expected mono8 or bgr8')
             self._check_size(arr)
-            vec = extract_features(arr, self.cfg.S)
+            vec = self._extract(arr, self.cfg.S)
         except (ImageError, FeatureError) as exc:
             self.rejected += 1
             self.last_error = str(exc)
@@ -70,6 +81,11 @@ class FeaturesNode(Node):
         out.header = msg.header
         self._pub.publish(out)
         self.rate.tick()
+
+    def destroy_node(self) -> None:
+        if self._extract is not extract_features:
+            self._two.close()
+        super().destroy_node()
 
     def _status(self) -> tuple[int, str, dict[str, Any]]:
         return stream_status(self.rate, self.rejected, self.last_error, S=self.cfg.S)

@@ -64,7 +64,9 @@ def run_sections(args: argparse.Namespace) -> dict[str, Any]:
             wanted.append('search')
         if args.soak:
             wanted.append('soak')
+    from inflasense_features.benchmark import machine_probe_ms
     res: dict[str, Any] = {'sections': {}, 'machine': _machine()}
+    res['machine']['probe_ms_start'] = machine_probe_ms()
     work = temp_workdir()
     model = Path(args.model) if args.model else None
 
@@ -117,6 +119,7 @@ def run_sections(args: argparse.Namespace) -> dict[str, Any]:
         out['section_s'] = round(time.perf_counter() - t0, 1)
         res['sections'][sec] = out
     work.cleanup()
+    res['machine']['probe_ms_end'] = machine_probe_ms()
     res.update(_headline(res['sections']))
     return res
 
@@ -134,6 +137,8 @@ def _headline(s: dict[str, dict[str, Any]]) -> dict[str, Any]:
     f = s.get('features', {})
     if 'features_ms' in f:
         out['features_ms'] = f['features_ms']
+    if 'two_thread_ms' in f:
+        out['features_two_thread_ms'] = f['two_thread_ms']
     # the issue's reference: plain OpenCV filters pooled with cv2.resize INTER_AREA; the exact
     # pooling reference (the contract's definition, bit-identical to ours) is reported beside it
     if 'inter_area_ms' in f:
@@ -161,6 +166,7 @@ TARGETS = [
     # (label, getter, target text, ok predicate)
     ('features (ms/frame, 1 core)', lambda r: r.get('features_ms'), '<= 5',
      lambda v: v <= 5),
+    ('features, 2 threads (node default)', lambda r: r.get('features_two_thread_ms'), '', None),
     ('reference, INTER_AREA (ms/frame)', lambda r: r.get('reference_ms'), '', None),
     ('exact-pooling reference (ms/frame)', lambda r: r.get('exact_reference_ms'), '', None),
     ('features speed-up', lambda r: (r['reference_ms'] / r['features_ms']
@@ -196,6 +202,11 @@ TARGETS = [
 
 
 def print_table(res: dict[str, Any]) -> None:
+    m = res.get('machine', {})
+    if 'probe_ms_start' in m:
+        # one fixed job timed before and after: tells a slow figure from a slow machine
+        print(f'machine probe (57x57 float Gaussian, 1 thread): {m["probe_ms_start"]:.2f} ms '
+              f'before, {m.get("probe_ms_end", float("nan")):.2f} ms after')
     print(f'{"figure":34} {"value":>10}  {"target":>8}  ok')
     for label, get, target, ok in TARGETS:
         try:
