@@ -19,7 +19,10 @@ camera_node:
     camera_info_url: ''
 
 features_node:
-  ros__parameters: {}
+  ros__parameters:
+    # 2: each image's adaptive threshold is split over two threads (the same features in less
+    # wall time when a second core is free); 1 on a single-core computer
+    threads: 2
 
 estimator_node:
   ros__parameters:

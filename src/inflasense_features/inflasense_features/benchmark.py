@@ -41,15 +41,29 @@ def _time_ms(fn: Callable[[], object], repeat: int, clock: Callable[[], float] =
     return min(best)
 
 
-def machine_probe_ms(repeat: int = 20) -> float:
-    """ms of one fixed job (a 57 x 57 float Gaussian of 640 x 480, one thread): the same code
-    every run, so a slow figure elsewhere can be told from a slow machine (this shared 2-core
-    machine was seen at 2.1 and at 3.2-4.3 ms within an hour)."""
+def machine_probe_ms(repeat: int = 20, parallel: int = 1) -> float:
+    """ms of one fixed job (a 57 x 57 float Gaussian of 640 x 480, one OpenCV thread): the same
+    code every run, so a slow figure elsewhere can be told from a slow machine (this shared
+    2-core machine was seen at 2.1 and at 3.2-4.3 ms within an hour). With ``parallel`` > 1 that
+    many Python threads run it at once (OpenCV releases the GIL): the time of one job while
+    every core is busy."""
+    import threading
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
         f = np.random.default_rng(0).random((480, 640), dtype=np.float32)
-        return round(_time_ms(lambda: cv2.GaussianBlur(f, (57, 57), 0), repeat), 3)
+        if parallel <= 1:
+            return round(_time_ms(lambda: cv2.GaussianBlur(f, (57, 57), 0), repeat), 3)
+        times = [0.0] * parallel
+
+        def run(k: int) -> None:
+            times[k] = _time_ms(lambda: cv2.GaussianBlur(f, (57, 57), 0), repeat)
+        workers = [threading.Thread(target=run, args=(k,)) for k in range(parallel)]
+        for w in workers:
+            w.start()
+        for w in workers:
+            w.join()
+        return round(max(times), 3)
     finally:
         cv2.setNumThreads(threads)
 

@@ -67,6 +67,7 @@ def run_sections(args: argparse.Namespace) -> dict[str, Any]:
     from inflasense_features.benchmark import machine_probe_ms
     res: dict[str, Any] = {'sections': {}, 'machine': _machine()}
     res['machine']['probe_ms_start'] = machine_probe_ms()
+    res['machine']['probe_2core_ms_start'] = machine_probe_ms(parallel=2)
     work = temp_workdir()
     model = Path(args.model) if args.model else None
 
@@ -120,6 +121,7 @@ def run_sections(args: argparse.Namespace) -> dict[str, Any]:
         res['sections'][sec] = out
     work.cleanup()
     res['machine']['probe_ms_end'] = machine_probe_ms()
+    res['machine']['probe_2core_ms_end'] = machine_probe_ms(parallel=2)
     res.update(_headline(res['sections']))
     return res
 
@@ -205,8 +207,11 @@ def print_table(res: dict[str, Any]) -> None:
     m = res.get('machine', {})
     if 'probe_ms_start' in m:
         # one fixed job timed before and after: tells a slow figure from a slow machine
-        print(f'machine probe (57x57 float Gaussian, 1 thread): {m["probe_ms_start"]:.2f} ms '
-              f'before, {m.get("probe_ms_end", float("nan")):.2f} ms after')
+        nan = float('nan')
+        print(f'machine probe (57x57 float Gaussian, 1 thread; 2.1 ms when this machine is '
+              f'quiet): {m["probe_ms_start"]:.2f} ms before, {m.get("probe_ms_end", nan):.2f} ms '
+              f'after; on both cores at once {m.get("probe_2core_ms_start", nan):.2f} / '
+              f'{m.get("probe_2core_ms_end", nan):.2f} ms')
     print(f'{"figure":34} {"value":>10}  {"target":>8}  ok')
     for label, get, target, ok in TARGETS:
         try:
