@@ -8,6 +8,20 @@ from typing import Any
 from .errors import InflasenseError
 from .ros_env import apply_localhost_default
 
+#: how long a failed spin waits for a shutdown that a signal has started (s)
+SHUTDOWN_GRACE_S = 1.0
+
+
+def _shutting_down(rclpy: Any, grace_s: float) -> bool:
+    """True once the default context is (or within ``grace_s`` becomes) shut down."""
+    import time
+    deadline = time.monotonic() + grace_s
+    while rclpy.ok():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
 
 def run_node(factory: Callable[..., Any], args: Sequence[str] | None = None,
              *, threads: int = 1) -> int:
@@ -46,10 +60,13 @@ def run_node(factory: Callable[..., Any], args: Sequence[str] | None = None,
         print(f'[{name}] error: {exc}', file=sys.stderr, flush=True)
         status = 2
     except Exception:
-        if rclpy.ok():
+        # SIGINT/SIGTERM shut the context down under the running executor (rclpy's signal
+        # thread): rcl then fails wherever the spin was (wait set, take, a callback's publish),
+        # and the error can come just before the context reads as shut down (seen: a take that
+        # raised "Unable to convert call argument" while rclpy.ok() was still True). A failure
+        # with the shutdown under way within a moment is a clean stop, not a crash.
+        if not _shutting_down(rclpy, SHUTDOWN_GRACE_S):
             raise
-        # SIGINT/SIGTERM shut the context down under the running executor: rcl then fails
-        # wherever the spin was (wait set, take, a callback's publish); a clean stop, not a crash
     finally:
         if node is not None:
             close = getattr(node, 'close', None)
