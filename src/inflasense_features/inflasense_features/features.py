@@ -92,17 +92,13 @@ def adaptive_rows(gray: np.ndarray, out: np.ndarray, r0: int, r1: int) -> None:
 
 def binary_filters(gray: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """A, D, E, C of the contract (each uint8, 0 or 255) from the grayscale image."""
-    a = _adaptive(gray)
-    return _after_adaptive(gray, a)
+    return _with_morphology(_adaptive(gray), _canny(gray))
 
 
-def _after_adaptive(gray: np.ndarray, a: np.ndarray, c: np.ndarray | None = None
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    d = cv2.dilate(a, MORPH_KERNEL)
-    e = cv2.erode(a, MORPH_KERNEL)
-    if c is None:
-        c = _canny(gray)
-    return a, d, e, c
+def _with_morphology(a: np.ndarray, c: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(A, D, E, C): D and E from A."""
+    return a, cv2.dilate(a, MORPH_KERNEL), cv2.erode(a, MORPH_KERNEL), c
 
 
 def _canny(gray: np.ndarray) -> np.ndarray:
@@ -200,7 +196,7 @@ class TwoThreadFeatures:
             c = _canny(gray)
         finally:
             bottom.result()     # never leave the worker writing into a dropped array
-        return _pool(gray, _after_adaptive(gray, a, c), int(S))
+        return _pool(gray, _with_morphology(a, c), int(S))
 
     def close(self) -> None:
         """Stop the worker thread."""

@@ -47,11 +47,12 @@ class FeaturesNode(Node):
         self.rate = RateCounter()
         self.rejected = 0
         self.last_error = ''
-        self._extract = extract_features
+        self._two: TwoThreadFeatures | None = None
         if self.cfg.threads == 2:
             # our own two threads: OpenCV's pool on top of them would only contend for the cores
             cv2.setNumThreads(1)
-            self._extract = self._two = TwoThreadFeatures()
+            self._two = TwoThreadFeatures()
+        self._extract = self._two or extract_features
         self._pub = self.create_publisher(Image, '/features', qos('/features'))
         self.create_subscription(Image, '/camera/image_raw', self._on_image,
                                  qos('/camera/image_raw'))
@@ -83,7 +84,7 @@ class FeaturesNode(Node):
         self.rate.tick()
 
     def destroy_node(self) -> None:
-        if self._extract is not extract_features:
+        if self._two is not None:
             self._two.close()
         super().destroy_node()
 
