@@ -38,7 +38,10 @@ FAST = settings(max_examples=60, deadline=None,
 @st.composite
 def images(draw):
     h = draw(st.integers(1, 700))
-    w = draw(st.integers(1, 700))
+    # half of the widths are ones where A's direct blur runs (width % 32 in 0..3 here)
+    w = draw(st.one_of(st.integers(1, 700),
+                       st.builds(lambda k, r: 32 * k + r, st.integers(0, 21), st.integers(0, 3))
+                       .filter(lambda v: v >= 1)))
     color = draw(st.booleans())
     seed = draw(st.integers(0, 2**32 - 1))
     kind = draw(st.sampled_from(['noise', 'blobs', 'flat']))
@@ -71,8 +74,8 @@ def test_features_of_any_image_are_finite_bounded_and_equal_the_reference(img, S
     assert np.all(np.isfinite(f))
     assert f.min() >= 0.0 and f.max() <= 255.0
     ref = extract_features_reference(img, S)
-    # Means by histogram (ours) and by numpy's pairwise sum (reference) may differ in the last
-    # bits; the binary images (A, D, E, C, M) must agree exactly.
+    # G's means by cv2.sumElems (ours) and by numpy's pairwise sum (reference) may differ in
+    # the last bits; the binary images (A, D, E, C, M) must agree exactly.
     np.testing.assert_allclose(f[:S * S], ref[:S * S], rtol=0, atol=1e-9)
     assert np.array_equal(f[S * S:], ref[S * S:]), (h, w, S)
 

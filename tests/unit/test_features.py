@@ -1,6 +1,8 @@
 """The feature extraction against the plain reference and the letter of the contract."""
 from __future__ import annotations
 
+import os
+
 import cv2
 import numpy as np
 import pytest
@@ -12,8 +14,9 @@ from inflasense_features import (
     filter_images,
     n_features,
 )
+from inflasense_features import features as F
 from inflasense_features.benchmark import synthetic_frame
-from inflasense_features.features import blocks_to_features, features_to_blocks
+from inflasense_features.features import TwoThreadFeatures, blocks_to_features, features_to_blocks
 from inflasense_features.reference import (
     extract_features_area,
     extract_features_reference,
@@ -112,3 +115,63 @@ def test_bad_grid_size():
     for s in (0, -1, 2.5, True):
         with pytest.raises(FeatureError):
             extract_features(np.zeros((20, 20), np.uint8), s)
+
+
+def _adaptive_reference(gray: np.ndarray) -> np.ndarray:
+    return cv2.adaptiveThreshold(gray, 255, cv2.ADAPTIVE_THRESH_GAUSSIAN_C, cv2.THRESH_BINARY,
+                                 57, 2)
+
+
+@pytest.mark.parametrize('width', [640, 648, 632, 64, 67, 70, 1, 33])
+def test_the_per_width_check_of_the_direct_blur_agrees_with_other_rows(width):
+    # the check's verdict is about the width (which vector loop runs each column), not about
+    # its probe rows: fresh random rows of the same width give the same verdict
+    rng = np.random.default_rng(width + 1000)
+    rows = rng.integers(0, 256, (70, width), dtype=np.uint8)
+    same = np.array_equal(F._direct_mean(rows), F._reference_mean(rows))
+    assert F.direct_mean_is_exact(width) is same
+
+
+def test_adaptive_threshold_is_opencvs_bit_for_bit_on_near_flat_frames():
+    # near-flat frames put many local means on a .5 rounding edge, where a mean off in its last
+    # bit flips a pixel; the rounding and the comparison must be OpenCV's exactly
+    rng = np.random.default_rng(7)
+    for n in range(600):
+        w = (64, 96, 67, 160, 45, 100)[n % 6]
+        level, sigma = rng.uniform(0, 255), rng.uniform(0.3, 4.0)
+        gray = np.clip(rng.normal(level, sigma, (int(rng.integers(1, 90)), w)), 0,
+                       255).astype(np.uint8)
+        if n % 3 == 0:
+            gray[rng.random(gray.shape) < 0.01] = 255
+        assert np.array_equal(F._adaptive(gray), _adaptive_reference(gray)), (n, gray.shape)
+    # flat with 1 % white dots, 648 wide: with the direct blur forced onto this width (whose
+    # last columns it computes differently here) one pixel of A came out wrong
+    rng = np.random.default_rng(2224)
+    gray = np.full((120, 648), int(rng.integers(0, 256)), np.uint8)
+    gray[rng.random(gray.shape) < 0.01] = 255
+    assert np.array_equal(F._adaptive(gray), _adaptive_reference(gray))
+    frame = synthetic_frame(seed=5)
+    assert np.array_equal(F._adaptive(frame), _adaptive_reference(frame))
+
+
+def test_a_width_where_the_direct_blur_differs_uses_adaptive_threshold(monkeypatch):
+    gray = synthetic_frame(seed=2)[:, :640]
+    monkeypatch.setitem(F._same_mean_widths, 640, False)
+    monkeypatch.setattr(F, '_direct_mean', lambda g: pytest.fail('direct blur used'))
+    assert np.array_equal(F._adaptive(gray), _adaptive_reference(gray))
+
+
+@pytest.mark.skipif(not hasattr(os, 'sched_setaffinity') or len(os.sched_getaffinity(0)) < 2,
+                    reason='needs two CPUs and Linux affinity calls')
+def test_the_two_thread_worker_is_kept_off_the_callers_cpu():
+    cpus = os.sched_getaffinity(0)
+    frame = synthetic_frame(seed=4)
+    two = TwoThreadFeatures()
+    try:
+        for cpu in sorted(cpus)[:2]:
+            os.sched_setaffinity(0, {cpu})          # on Linux: this thread only
+            assert np.array_equal(two(frame, 3), extract_features(frame, 3))
+            assert os.sched_getaffinity(two.worker_tid) == cpus - {cpu}
+    finally:
+        os.sched_setaffinity(0, cpus)
+        two.close()

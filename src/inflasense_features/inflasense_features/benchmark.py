@@ -7,7 +7,7 @@ from collections.abc import Callable
 import cv2
 import numpy as np
 
-from .features import TwoThreadFeatures, extract_features
+from .features import TwoThreadFeatures, direct_mean_is_exact, extract_features
 from .reference import extract_features_area, extract_features_reference
 
 
@@ -76,7 +76,7 @@ def features_benchmark(repeat: int = 50, S: int = 3) -> dict:
         (bit-identical vectors) and ``inter_area_max_diff`` (640 and 480 divide by S = 1, 2, 4
         but not by 3, so INTER_AREA differs from the contract at S = 3); ``two_thread_ms``:
         wall time of features_node's default (:class:`TwoThreadFeatures`, two threads, the
-        same vector: ``two_thread_equal``).
+        same vector: ``two_thread_equal``); ``adaptive_path``: how A was computed.
     """
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
@@ -108,6 +108,10 @@ def features_benchmark(repeat: int = 50, S: int = 3) -> dict:
             'inter_area_max_diff': float(np.abs(area - ref).max()),
             'two_thread_ms': two_ms,
             'two_thread_equal': two_equal,
+            # A's blur at this width: '8u blur' (the direct 8u -> 32f blur) or 'cv2 adaptive'
+            # (cv2.adaptiveThreshold itself); both give OpenCV's adaptive threshold exactly
+            'adaptive_path': ('8u blur' if direct_mean_is_exact(img.shape[1])
+                              else 'cv2 adaptive'),
         }
     finally:
         cv2.setNumThreads(threads)

@@ -13,15 +13,21 @@ The definition below is the contract (``FEATURE_VERSION`` names it in model file
 - Vector: the pooled blocks of G, A, D, E, C, M in that order, each S x S row-major: 6 S^2
   values, float64.
 
-Why it is fast (about 3 ms for 640 x 480 on one core): the filters are OpenCV's; the pooling
-never builds M and never averages float images. A, D, E and C hold only 0 and 255, so a
-region's mean is 255 * (non-zero count) / area, counted by ``cv2.countNonZero`` on views. G is
-pooled from one 256-bin histogram per region, which also gives the count of pixels above M's
-threshold. Every region sum is an exact integer, so the result equals a plain float64 mean.
+Why it is fast (under 3 ms for 640 x 480 on one core): the filters are OpenCV's, and A's
+float Gaussian is run straight from the 8-bit image (OpenCV's 8u -> 32f row filter), which
+gives the same float means as ``cv2.adaptiveThreshold``'s own blur of a float copy wherever the
+two row filters share their vector loop (checked per image width, see
+:func:`direct_mean_is_exact`; other widths use ``cv2.adaptiveThreshold`` itself). The pooling
+never builds a float image: A, D, E, C and M hold only 0 and 255, so a region's mean is
+255 * (non-zero count) / area, counted by ``cv2.countNonZero`` on views; G's region sums come
+from ``cv2.sumElems``. Every region sum is an exact integer, so the result equals a plain
+float64 mean.
 """
 from __future__ import annotations
 
-from collections.abc import Iterable
+import os
+import threading
+from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 
 import cv2
@@ -40,8 +46,6 @@ ADAPTIVE_C = 2
 MORPH_KERNEL = np.ones((5, 5), np.uint8)
 CANNY_LOW, CANNY_HIGH, CANNY_APERTURE = 100, 130, 3
 M_OFFSET = 100.0
-
-_LEVELS = np.arange(256, dtype=np.float64)
 
 
 class FeatureError(InflasenseError):
@@ -69,9 +73,56 @@ def grayscale(image: np.ndarray) -> np.ndarray:
     raise FeatureError(f'expected an (H, W) or (H, W, 3) image, got shape {image.shape}')
 
 
+#: The adaptive threshold's Gaussian weights as OpenCV builds them for its float blur.
+_ADAPTIVE_KERNEL = cv2.getGaussianKernel(ADAPTIVE_BLOCK, 0, cv2.CV_32F)
+_ADAPTIVE_BORDER = cv2.BORDER_REPLICATE | cv2.BORDER_ISOLATED
+_same_mean_widths: dict[int, bool] = {}
+
+
+def _reference_mean(gray: np.ndarray) -> np.ndarray:
+    """The local mean exactly as ``cv2.adaptiveThreshold`` computes it: the image converted to
+    float32, then a float32 Gaussian blur (sigma from the block size, replicated border)."""
+    return cv2.GaussianBlur(gray.astype(np.float32), (ADAPTIVE_BLOCK, ADAPTIVE_BLOCK), 0,
+                            borderType=_ADAPTIVE_BORDER)
+
+
+def _direct_mean(gray: np.ndarray) -> np.ndarray:
+    """The same blur straight from the 8-bit image (OpenCV's 8u -> 32f row filter): no float
+    copy of the image, and a quarter faster."""
+    return cv2.sepFilter2D(gray, cv2.CV_32F, _ADAPTIVE_KERNEL, _ADAPTIVE_KERNEL,
+                           borderType=_ADAPTIVE_BORDER)
+
+
+def direct_mean_is_exact(width: int) -> bool:
+    """Whether :func:`_direct_mean` equals :func:`_reference_mean` bit for bit on rows of
+    ``width`` pixels (checked once per width on random rows, then cached).
+
+    Both run the same float operations in the same order wherever OpenCV's two row filters
+    process a column with the same vector loop, which depends on the width alone (here: equal
+    when width % 32 is 0..3, so 640 is; elsewhere the last columns differ in the last bit).
+    A width where they differ anywhere keeps ``cv2.adaptiveThreshold``.
+    """
+    ok = _same_mean_widths.get(width)
+    if ok is None:
+        probe = np.random.default_rng(width).integers(0, 256, (2 * ADAPTIVE_BLOCK, width),
+                                                      dtype=np.uint8)
+        ok = bool(np.array_equal(_direct_mean(probe), _reference_mean(probe)))
+        _same_mean_widths[width] = ok
+    return ok
+
+
 def _adaptive(gray: np.ndarray) -> np.ndarray:
-    return cv2.adaptiveThreshold(gray, 255, cv2.ADAPTIVE_THRESH_GAUSSIAN_C, cv2.THRESH_BINARY,
-                                 ADAPTIVE_BLOCK, ADAPTIVE_C)
+    """A: ``cv2.adaptiveThreshold(gray, 255, GAUSSIAN_C, THRESH_BINARY, 57, 2)``, bit for bit.
+
+    OpenCV rounds the float mean to 8 bits (``saturate_cast``, as ``cv2.convertScaleAbs``
+    does for a non-negative input) and sets 255 where ``gray - mean > -C``, i.e. where
+    ``mean <= gray + C - 1`` (``cv2.add`` saturates: at 255 both give 255).
+    """
+    if not direct_mean_is_exact(gray.shape[1]):
+        return cv2.adaptiveThreshold(gray, 255, cv2.ADAPTIVE_THRESH_GAUSSIAN_C,
+                                     cv2.THRESH_BINARY, ADAPTIVE_BLOCK, ADAPTIVE_C)
+    mean = cv2.convertScaleAbs(_direct_mean(gray))
+    return cv2.compare(mean, cv2.add(gray, ADAPTIVE_C - 1), cv2.CMP_LE)
 
 
 #: Rows of context the adaptive threshold's Gaussian reaches on each side of a pixel.
@@ -121,25 +172,20 @@ def _pool(gray: np.ndarray, binaries: tuple[np.ndarray, ...], S: int) -> np.ndar
     h, w = gray.shape
     rows, cols = region_bounds(h, S), region_bounds(w, S)
     out = np.empty((6, S, S), dtype=np.float64)
-    above = np.empty((S, S), dtype=np.float64)    # M's count, once the threshold is known
-    hists = []
-    for i in range(S):
-        r0, r1 = rows[i], rows[i + 1]
-        for j in range(S):
-            c0, c1 = cols[j], cols[j + 1]
-            area = float((r1 - r0) * (c1 - c0))
-            hist = cv2.calcHist([gray[r0:r1, c0:c1]], [0], None, [256], [0, 256]).ravel()
-            hists.append(hist)
-            # counts below 2^24 are exact in float32; the dot product is done in float64
-            out[0, i, j] = float(_LEVELS @ hist.astype(np.float64)) / area
-            for k, b in enumerate(binaries, start=1):
-                out[k, i, j] = 255.0 * cv2.countNonZero(b[r0:r1, c0:c1]) / area
-    thresh = int(np.floor(float(np.mean(out[0])) + M_OFFSET))
-    for n, hist in enumerate(hists):
+    regions = [(slice(rows[i], rows[i + 1]), slice(cols[j], cols[j + 1]),
+                float((rows[i + 1] - rows[i]) * (cols[j + 1] - cols[j])))
+               for i in range(S) for j in range(S)]
+    for n, (rs, cs, area) in enumerate(regions):
         i, j = divmod(n, S)
-        area = float((rows[i + 1] - rows[i]) * (cols[j + 1] - cols[j]))
-        above[i, j] = 255.0 * float(hist[thresh + 1:].sum(dtype=np.float64)) / area
-    out[5] = above
+        # an 8-bit sum is an exact integer in float64, so this is the plain float64 mean
+        out[0, i, j] = cv2.sumElems(gray[rs, cs])[0] / area
+        for k, b in enumerate(binaries, start=1):
+            out[k, i, j] = 255.0 * cv2.countNonZero(b[rs, cs]) / area
+    thresh = int(np.floor(float(np.mean(out[0])) + M_OFFSET))
+    _, m = cv2.threshold(gray, thresh, 255, cv2.THRESH_BINARY)
+    for n, (rs, cs, area) in enumerate(regions):
+        i, j = divmod(n, S)
+        out[5, i, j] = 255.0 * cv2.countNonZero(m[rs, cs]) / area
     return out.reshape(-1)
 
 
@@ -161,15 +207,32 @@ def extract_features(image: np.ndarray, S: int = 3) -> np.ndarray:
     return _pool(gray, binary_filters(gray), int(S))
 
 
+def _current_cpu_function() -> Callable[[], int] | None:
+    """glibc's ``sched_getcpu`` (the CPU the calling thread runs on), or None without it."""
+    try:
+        import ctypes
+        fn = ctypes.CDLL(None, use_errno=True).sched_getcpu
+    except (OSError, AttributeError):
+        return None
+    fn.restype = ctypes.c_int
+    fn.argtypes = []
+    return fn if fn() >= 0 else None
+
+
 class TwoThreadFeatures:
     """:func:`extract_features` on two threads, the same vector bit for bit, less latency.
 
-    The adaptive threshold (two thirds of the work: a 57 x 57 float Gaussian that OpenCV runs
-    on one thread) is split into a top and a bottom strip, each with the blur's halo
+    The adaptive threshold (the larger part of the work: a 57 x 57 float Gaussian that OpenCV
+    runs on one thread) is split into a top and a bottom strip, each with the blur's halo
     (:func:`adaptive_rows`); a worker thread does the bottom strip while the calling thread does
     the top one and Canny, so both finish together. OpenCV releases the GIL in its calls.
     For features_node, where latency counts; the single-core figure of ``inflasense bench`` is
     :func:`extract_features`.
+
+    The worker is kept off the caller's CPU (its affinity is the process's CPUs but the one the
+    caller is on, updated when the caller moves): a thread woken after a pause is otherwise
+    put on the waker's CPU by Linux, and here (2 cores, 100 fps) that happened on 235 of 300
+    paced calls, so the two strips ran one after the other (2.96 ms instead of 1.80).
 
     Args:
         top_share: fraction of the rows the calling thread thresholds (it also runs Canny).
@@ -181,6 +244,23 @@ class TwoThreadFeatures:
     def __init__(self, top_share: float = 0.36) -> None:
         self.top_share = float(top_share)
         self._worker = ThreadPoolExecutor(1, thread_name_prefix='features')
+        self.worker_tid = self._worker.submit(threading.get_native_id).result()
+        self._cpus = set(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else set()
+        self._cpu_now = _current_cpu_function() if len(self._cpus) > 1 else None
+        self._avoided: int | None = None
+
+    def _keep_worker_off_my_cpu(self) -> None:
+        if self._cpu_now is None:
+            return
+        cpu = self._cpu_now()
+        if cpu == self._avoided or cpu not in self._cpus:
+            return
+        try:
+            os.sched_setaffinity(self.worker_tid, self._cpus - {cpu})
+        except OSError:             # not allowed here: leave the placement to the scheduler
+            self._cpu_now = None
+            return
+        self._avoided = cpu
 
     def __call__(self, image: np.ndarray, S: int = 3) -> np.ndarray:
         gray = grayscale(image)
@@ -190,6 +270,7 @@ class TwoThreadFeatures:
             return _pool(gray, binary_filters(gray), int(S))
         split = int(round(h * self.top_share))
         a = np.empty_like(gray)
+        self._keep_worker_off_my_cpu()
         bottom = self._worker.submit(adaptive_rows, gray, a, split, h)
         try:
             adaptive_rows(gray, a, 0, split)

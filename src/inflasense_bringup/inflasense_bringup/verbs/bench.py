@@ -150,6 +150,8 @@ def _headline(s: dict[str, dict[str, Any]]) -> dict[str, Any]:
         out['exact_reference_ms'] = f['reference_ms']
     if 'equal_to_reference' in f:
         out['features_equal'] = f['equal_to_reference']
+    if 'adaptive_path' in f:
+        out['features_adaptive_path'] = f['adaptive_path']
     if 'predict_xyz_ms' in s.get('predict', {}):
         out['predict_ms'] = s['predict']['predict_xyz_ms']
     if 'train_s' in s.get('train', {}):
@@ -176,6 +178,7 @@ TARGETS = [
      lambda v: v >= 2.5),
     ('features equal to exact reference', lambda r: r.get('features_equal'), 'True',
      lambda v: v is True),
+    ('A (adaptive threshold) by', lambda r: r.get('features_adaptive_path'), '', None),
     ('INTER_AREA reference max diff', lambda r: r.get('reference_max_diff'), '', None),
     ('3-axis prediction (ms)', lambda r: r.get('predict_ms'), '<= 0.5', lambda v: v <= 0.5),
     ('training 9000 samples (s)', lambda r: r.get('train_s'), '<= 15', lambda v: v <= 15),
