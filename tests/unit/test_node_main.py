@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import time
 
-from inflasense_common.node_main import _shutting_down
+from inflasense_common.node_main import shutting_down
 
 
 class _FakeRclpy:
@@ -20,11 +20,11 @@ class _FakeRclpy:
 
 def test_an_error_just_before_the_shutdown_lands_is_a_clean_stop():
     # the signal thread finishes the shutdown a few polls after the spin failed
-    assert _shutting_down(_FakeRclpy(3), grace_s=1.0)
-    assert _shutting_down(_FakeRclpy(0), grace_s=0.0)
+    assert shutting_down(_FakeRclpy(3), grace_s=1.0)
+    assert shutting_down(_FakeRclpy(0), grace_s=0.0)
 
 
 def test_an_error_without_a_shutdown_is_raised_after_the_grace():
     t0 = time.monotonic()
-    assert not _shutting_down(_FakeRclpy(None), grace_s=0.2)
+    assert not shutting_down(_FakeRclpy(None), grace_s=0.2)
     assert 0.2 <= time.monotonic() - t0 < 2.0

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from typing import Any
 
 from .diagnostics import RateCounter
+from .node_main import shutting_down
 
 
 class DriverReadLoop:
@@ -62,7 +63,7 @@ class DriverReadLoop:
                 try:
                     self.publisher.publish(msg)
                 except Exception:  # SIGINT shut the context down before stop(): leave quietly
-                    if self.node.context.ok():
+                    if self._running and not shutting_down(self.node.context):
                         raise
                     return
                 self.rate.tick()

@@ -12,11 +12,13 @@ from .ros_env import apply_localhost_default
 SHUTDOWN_GRACE_S = 1.0
 
 
-def _shutting_down(rclpy: Any, grace_s: float) -> bool:
-    """True once the default context is (or within ``grace_s`` becomes) shut down."""
+def shutting_down(context: Any, grace_s: float = SHUTDOWN_GRACE_S) -> bool:
+    """True once ``context`` (an rclpy Context, or the rclpy module for the default one) is
+    shut down, or becomes so within ``grace_s``: an rcl error raised while a signal shuts the
+    context down can come a moment before ``ok()`` reads False."""
     import time
     deadline = time.monotonic() + grace_s
-    while rclpy.ok():
+    while context.ok():
         if time.monotonic() >= deadline:
             return False
         time.sleep(0.01)
@@ -65,7 +67,7 @@ def run_node(factory: Callable[..., Any], args: Sequence[str] | None = None,
         # and the error can come just before the context reads as shut down (seen: a take that
         # raised "Unable to convert call argument" while rclpy.ok() was still True). A failure
         # with the shutdown under way within a moment is a clean stop, not a crash.
-        if not _shutting_down(rclpy, SHUTDOWN_GRACE_S):
+        if not shutting_down(rclpy):
             raise
     finally:
         if node is not None:

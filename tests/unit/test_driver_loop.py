@@ -1,0 +1,71 @@
+"""DriverReadLoop's rule for a publish that fails: quiet during a shutdown, raised otherwise."""
+from __future__ import annotations
+
+import threading
+import time
+
+from inflasense_common import node_main
+from inflasense_common.driver import DriverReadLoop
+
+
+class _Context:
+    def __init__(self, ok_for_s: float | None) -> None:
+        self.t_fail: float | None = None
+        self.ok_for_s = ok_for_s
+
+    def ok(self) -> bool:
+        if self.ok_for_s is None or self.t_fail is None:
+            return True
+        return time.monotonic() - self.t_fail < self.ok_for_s
+
+
+class _Node:
+    def __init__(self, ctx: _Context) -> None:
+        self.context = ctx
+
+
+class _Backend:
+    def read(self, timeout_s: float) -> int:
+        time.sleep(0.001)
+        return 1
+
+    def status(self) -> dict:
+        return {}
+
+    def close(self) -> None:
+        pass
+
+
+class _FailingPublisher:
+    def __init__(self, ctx: _Context) -> None:
+        self.ctx = ctx
+
+    def publish(self, msg: object) -> None:
+        self.ctx.t_fail = time.monotonic()
+        raise RuntimeError('Unable to convert call argument')
+
+
+def _run(ctx: _Context) -> list[BaseException]:
+    errors: list[BaseException] = []
+    old = threading.excepthook
+    threading.excepthook = lambda args: errors.append(args.exc_value)
+    try:
+        loop = DriverReadLoop(_Node(ctx), _Backend(), _FailingPublisher(ctx), lambda i: i,
+                              name='test_read')
+        loop.start()
+        loop._thread.join(5.0)
+        assert not loop._thread.is_alive()
+    finally:
+        threading.excepthook = old
+    return errors
+
+
+def test_a_publish_failing_just_before_the_shutdown_lands_ends_the_thread_quietly():
+    # the context still reads ok for 50 ms after the failure, as when SIGINT is being handled
+    assert _run(_Context(ok_for_s=0.05)) == []
+
+
+def test_a_publish_failing_without_a_shutdown_is_raised(monkeypatch):
+    monkeypatch.setattr(node_main.shutting_down, '__defaults__', (0.1,))
+    errors = _run(_Context(ok_for_s=None))
+    assert len(errors) == 1 and 'Unable to convert' in str(errors[0])
