@@ -1,10 +1,10 @@
 """Benchmarks behind ``inflasense bench``: figures printed and written as JSON, not timed tests.
 
-The graph benchmark is end to end: a publisher in this process sends camera images at a fixed
-rate (freshly stamped, so latency is image stamp -> estimate receipt, one clock), real
-``features_node`` and ``estimator_node`` processes turn them into estimates, and this process
-counts what comes back. The other sections call the benchmark functions of the packages that
-own the code being measured.
+The graph benchmark is end to end: this process plays the camera images of a bag (by default
+200 frames that ``inflasense generate`` writes at 100 Hz) at a fixed rate, each freshly stamped
+so that latency is image stamp -> estimate receipt on one clock; real ``features_node`` and
+``estimator_node`` processes turn them into estimates, and this process counts what comes back. The
+other sections call the benchmark functions of the packages that own the code being measured.
 """
 from __future__ import annotations
 
@@ -64,6 +64,36 @@ def make_model(workdir: Path, frames: int = 1000, seed: int = 7) -> Path:
     return model
 
 
+def make_image_bag(workdir: Path, frames: int = 200, rate_hz: float = 100.0,
+                   seed: int = 3) -> Path:
+    """A camera bag for the graph benchmark: ``frames`` images of the collect scenario written by
+    ``inflasense generate`` at ``rate_hz``."""
+    bag = workdir / 'bench_images'
+    _run_cli('generate', '-o', str(bag), '--scenario', 'collect', '--frames', str(frames),
+             '--seed', str(seed), '--rate', f'{rate_hz:g}', env=ros_env())
+    return bag
+
+
+def bag_image_messages(bag: Path, limit: int = 200) -> list[Any]:
+    """The first ``limit`` /camera/image_raw messages of ``bag`` (sensor_msgs/Image).
+
+    Raises:
+        BenchError: the bag has no images on /camera/image_raw.
+    """
+    from .bagio import BagReader, deserialize
+    out = []
+    with BagReader(bag) as reader:
+        if '/camera/image_raw' not in reader.topics:
+            raise BenchError(f'{bag}: no /camera/image_raw to play')
+        for m in reader.messages(['/camera/image_raw']):
+            out.append(deserialize(m.data, m.msgtype))
+            if len(out) >= limit:
+                break
+    if not out:
+        raise BenchError(f'{bag}: /camera/image_raw holds no message')
+    return out
+
+
 def render_frames(n: int, seed: int = 3) -> list[np.ndarray]:
     """``n`` distinct simulated camera frames along a trajectory of the collect scenario."""
     from inflasense_sim.camera_model import FisheyeRenderer, state_for
@@ -78,9 +108,13 @@ def render_frames(n: int, seed: int = 3) -> list[np.ndarray]:
 
 
 def graph_benchmark(model: Path, *, fps: float = 100.0, seconds: float = 20.0,
-                    frames: list[np.ndarray] | None = None, warmup_s: float = 2.0,
+                    frames: list[np.ndarray] | None = None, bag: Path | None = None,
+                    warmup_s: float = 2.0,
                     progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Stream images at ``fps`` through real features/estimator processes; measure the result.
+
+    The images are the /camera/image_raw messages of ``bag`` (played in a loop, restamped), else
+    ``frames``, else 200 rendered frames.
 
     Returns:
         ``{'fps_target', 'fps', 'sent', 'estimated', 'dropped', 'latency_ms': {p50, p99, max},
@@ -96,7 +130,14 @@ def graph_benchmark(model: Path, *, fps: float = 100.0, seconds: float = 20.0,
     from inflasense_common.stamps import fill_stamp, to_ns
 
     say = progress or (lambda s: None)
-    frames = frames if frames is not None else render_frames(200)
+    if bag is not None:
+        msgs = bag_image_messages(bag)
+    else:
+        msgs = []
+        for f in (frames if frames is not None else render_frames(200)):
+            m = array_to_image(f)
+            m.header.frame_id = FRAME_CAMERA
+            msgs.append(m)
     env = ros_env()
     nodes = {
         'features_node': [sys.executable, '-m', 'inflasense_features.node', '--ros-args',
@@ -132,11 +173,6 @@ def graph_benchmark(model: Path, *, fps: float = 100.0, seconds: float = 20.0,
                              qos('/estimate/position'))
     spin = threading.Thread(target=lambda: ex.spin(), daemon=True)
     spin.start()
-    msgs = []
-    for f in frames:
-        m = array_to_image(f)
-        m.header.frame_id = FRAME_CAMERA
-        msgs.append(m)
     try:
         say('waiting for the nodes to start and match')
         deadline = time.monotonic() + 60
@@ -191,6 +227,7 @@ def graph_benchmark(model: Path, *, fps: float = 100.0, seconds: float = 20.0,
             'estimated': n_got,
             'dropped': len(measured_keys) - n_got,
             'latency_ms': percentiles_ms(lat),
+            'images': {'bag': str(bag) if bag is not None else None, 'distinct': len(msgs)},
             'rss_mb': {n: [round(rss_start[n], 1), round(rss_end[n], 1)] for n in procs},
         }
     finally:

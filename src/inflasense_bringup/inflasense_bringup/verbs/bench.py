@@ -32,6 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--bag', metavar='BAG', help='training bag for train/search '
                         '(default: a synthetic 9000-sample data set)')
     parser.add_argument('--fps', type=positive, default=100.0, help='graph image rate (100)')
+    parser.add_argument('--graph-bag', metavar='BAG',
+                        help='camera bag the graph section plays (default: 200 frames that '
+                        '`inflasense generate` writes at 100 Hz)')
     parser.add_argument('--graph-seconds', type=positive, default=20.0,
                         help='graph measurement time (20 s)')
     parser.add_argument('--record-seconds', type=positive, default=10.0,
@@ -57,7 +60,13 @@ def _fmt(v: Any) -> str:
 
 
 def run_sections(args: argparse.Namespace) -> dict[str, Any]:
-    from ..benchmark import graph_benchmark, make_model, soak_benchmark, temp_workdir
+    from ..benchmark import (
+        graph_benchmark,
+        make_image_bag,
+        make_model,
+        soak_benchmark,
+        temp_workdir,
+    )
     wanted = list(args.only) if args.only else list(SECTIONS)
     if not args.only:
         if args.search:
@@ -105,8 +114,13 @@ def run_sections(args: argparse.Namespace) -> dict[str, Any]:
                 from ..bench_record import record_benchmark
                 out = record_benchmark(duration_s=args.record_seconds)
             elif sec == 'graph':
+                if args.graph_bag:
+                    images = Path(args.graph_bag)
+                else:
+                    _say('generating the camera bag to play (200 frames at 100 Hz)')
+                    images = make_image_bag(Path(work.name))
                 out = graph_benchmark(need_model(), fps=args.fps, seconds=args.graph_seconds,
-                                      progress=_say)
+                                      bag=images, progress=_say)
             elif sec == 'sim_graph':
                 out = soak_benchmark(args.sim_seconds, model=need_model(), settle_s=15.0,
                                      sample_s=5.0, progress=_say, params=[
