@@ -88,7 +88,7 @@ def _reference_mean(gray: np.ndarray) -> np.ndarray:
 
 def _direct_mean(gray: np.ndarray) -> np.ndarray:
     """The same blur straight from the 8-bit image (OpenCV's 8u -> 32f row filter): no float
-    copy of the image, and a quarter faster."""
+    copy of the image, and about a fifth faster (1.65 against 2.09 ms at 640 x 480 here)."""
     return cv2.sepFilter2D(gray, cv2.CV_32F, _ADAPTIVE_KERNEL, _ADAPTIVE_KERNEL,
                            borderType=_ADAPTIVE_BORDER)
 
