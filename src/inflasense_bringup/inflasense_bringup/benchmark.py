@@ -118,7 +118,8 @@ def graph_benchmark(model: Path, *, fps: float = 100.0, seconds: float = 20.0,
 
     Returns:
         ``{'fps_target', 'fps', 'sent', 'estimated', 'dropped', 'latency_ms': {p50, p99, max},
-        'rss_mb': {node: [start, end]}}``; frames sent in the warm-up are not counted.
+        'images': {bag, distinct}, 'rss_mb': {node: [start, end]}}``; frames sent in the warm-up
+        are not counted.
     """
     import rclpy
     from geometry_msgs.msg import PointStamped
