@@ -94,27 +94,13 @@ def bag_image_messages(bag: Path, limit: int = 200) -> list[Any]:
     return out
 
 
-def render_frames(n: int, seed: int = 3) -> list[np.ndarray]:
-    """``n`` distinct simulated camera frames along a trajectory of the collect scenario."""
-    from inflasense_sim.camera_model import FisheyeRenderer, state_for
-    rend = FisheyeRenderer(seed=seed)
-    rng = np.random.default_rng(seed)
-    frames = []
-    for i in range(n):
-        z = 0.025 + 0.05 * (0.5 + 0.5 * np.sin(i / n * 2 * np.pi))
-        lat = (0.008 * np.sin(i / 17), 0.008 * np.cos(i / 23))
-        frames.append(rend.render(state_for(z, lateral_m=lat), rng))
-    return frames
-
-
-def graph_benchmark(model: Path, *, fps: float = 100.0, seconds: float = 20.0,
-                    frames: list[np.ndarray] | None = None, bag: Path | None = None,
+def graph_benchmark(model: Path, bag: Path, *, fps: float = 100.0, seconds: float = 20.0,
                     warmup_s: float = 2.0,
                     progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Stream images at ``fps`` through real features/estimator processes; measure the result.
 
-    The images are the /camera/image_raw messages of ``bag`` (played in a loop, restamped), else
-    ``frames``, else 200 rendered frames.
+    The images are the /camera/image_raw messages of ``bag`` (:func:`bag_image_messages`),
+    played in a loop and restamped as they are sent.
 
     Returns:
         ``{'fps_target', 'fps', 'sent', 'estimated', 'dropped', 'latency_ms': {p50, p99, max},
@@ -126,19 +112,11 @@ def graph_benchmark(model: Path, *, fps: float = 100.0, seconds: float = 20.0,
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    from inflasense_common.contract import FRAME_CAMERA, qos
-    from inflasense_common.images import array_to_image
+    from inflasense_common.contract import qos
     from inflasense_common.stamps import fill_stamp, to_ns
 
     say = progress or (lambda s: None)
-    if bag is not None:
-        msgs = bag_image_messages(bag)
-    else:
-        msgs = []
-        for f in (frames if frames is not None else render_frames(200)):
-            m = array_to_image(f)
-            m.header.frame_id = FRAME_CAMERA
-            msgs.append(m)
+    msgs = bag_image_messages(bag)
     env = ros_env()
     nodes = {
         'features_node': [sys.executable, '-m', 'inflasense_features.node', '--ros-args',
@@ -228,7 +206,7 @@ def graph_benchmark(model: Path, *, fps: float = 100.0, seconds: float = 20.0,
             'estimated': n_got,
             'dropped': len(measured_keys) - n_got,
             'latency_ms': percentiles_ms(lat),
-            'images': {'bag': str(bag) if bag is not None else None, 'distinct': len(msgs)},
+            'images': {'bag': str(bag), 'distinct': len(msgs)},
             'rss_mb': {n: [round(rss_start[n], 1), round(rss_end[n], 1)] for n in procs},
         }
     finally:

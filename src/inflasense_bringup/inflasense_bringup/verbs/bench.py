@@ -119,8 +119,8 @@ def run_sections(args: argparse.Namespace) -> dict[str, Any]:
                 else:
                     _say('generating the camera bag to play (200 frames at 100 Hz)')
                     images = make_image_bag(Path(work.name))
-                out = graph_benchmark(need_model(), fps=args.fps, seconds=args.graph_seconds,
-                                      bag=images, progress=_say)
+                out = graph_benchmark(need_model(), images, fps=args.fps,
+                                      seconds=args.graph_seconds, progress=_say)
             elif sec == 'sim_graph':
                 out = soak_benchmark(args.sim_seconds, model=need_model(), settle_s=15.0,
                                      sample_s=5.0, progress=_say, params=[
