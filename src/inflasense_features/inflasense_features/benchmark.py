@@ -52,12 +52,15 @@ def machine_probe_ms(repeat: int = 20, parallel: int = 1) -> float:
     cv2.setNumThreads(1)
     try:
         f = np.random.default_rng(0).random((480, 640), dtype=np.float32)
+
+        def job() -> object:
+            return cv2.GaussianBlur(f, (57, 57), 0)
         if parallel <= 1:
-            return round(_time_ms(lambda: cv2.GaussianBlur(f, (57, 57), 0), repeat), 3)
+            return round(_time_ms(job, repeat), 3)
         times = [0.0] * parallel
 
         def run(k: int) -> None:
-            times[k] = _time_ms(lambda: cv2.GaussianBlur(f, (57, 57), 0), repeat)
+            times[k] = _time_ms(job, repeat)
         workers = [threading.Thread(target=run, args=(k,)) for k in range(parallel)]
         for w in workers:
             w.start()

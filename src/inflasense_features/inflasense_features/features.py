@@ -171,21 +171,19 @@ def _check_grid(shape: tuple[int, ...], S: int) -> None:
 def _pool(gray: np.ndarray, binaries: tuple[np.ndarray, ...], S: int) -> np.ndarray:
     h, w = gray.shape
     rows, cols = region_bounds(h, S), region_bounds(w, S)
-    out = np.empty((6, S, S), dtype=np.float64)
+    out = np.empty((6, S * S), dtype=np.float64)      # per image, the regions row-major
     regions = [(slice(rows[i], rows[i + 1]), slice(cols[j], cols[j + 1]),
                 float((rows[i + 1] - rows[i]) * (cols[j + 1] - cols[j])))
                for i in range(S) for j in range(S)]
     for n, (rs, cs, area) in enumerate(regions):
-        i, j = divmod(n, S)
         # an 8-bit sum is an exact integer in float64, so this is the plain float64 mean
-        out[0, i, j] = cv2.sumElems(gray[rs, cs])[0] / area
+        out[0, n] = cv2.sumElems(gray[rs, cs])[0] / area
         for k, b in enumerate(binaries, start=1):
-            out[k, i, j] = 255.0 * cv2.countNonZero(b[rs, cs]) / area
+            out[k, n] = 255.0 * cv2.countNonZero(b[rs, cs]) / area
     thresh = int(np.floor(float(np.mean(out[0])) + M_OFFSET))
     _, m = cv2.threshold(gray, thresh, 255, cv2.THRESH_BINARY)
     for n, (rs, cs, area) in enumerate(regions):
-        i, j = divmod(n, S)
-        out[5, i, j] = 255.0 * cv2.countNonZero(m[rs, cs]) / area
+        out[5, n] = 255.0 * cv2.countNonZero(m[rs, cs]) / area
     return out.reshape(-1)
 
 
