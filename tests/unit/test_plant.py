@@ -123,6 +123,49 @@ def test_lateral_pull_moves_and_tilts_the_stack():
     assert 0.008 < st.layers[-1].x < 0.0101 and -0.0051 < st.layers[-1].y < -0.004
 
 
+def _own_tilts(state: SimState) -> list[float]:
+    """Each bellow's own tilt (rad): the change of the layer normal across it."""
+    out, prev = [], (0.0, 0.0)
+    for lay in state.layers:
+        out.append(math.hypot(lay.tilt_x - prev[0], lay.tilt_y - prev[1]))
+        prev = (lay.tilt_x, lay.tilt_y)
+    return out
+
+
+def test_fold_limit_bounds_each_bellows_tilt_under_large_pulls():
+    from inflasense_sim.plant import _fold_limits, _StackCurve, with_params
+    p = PlantParams()
+    linear = with_params(p, fold_iterations=0)
+    for z in (0.03, 0.05, 0.08):
+        hs = _StackCurve(p).heights(z - p.marker_offset_m)
+        lim = _fold_limits(p, hs)
+        # a bellow can tilt until its rim meets the collapsed or the fully extended height
+        assert all(0.0 < a < math.radians(12) for a in lim)
+        for d in (0.005, 0.015, 0.03):
+            s = state_at(z, (d, 0.0))
+            own = _own_tilts(s)
+            assert all(t <= a + 1e-3 for t, a in zip(own, lim, strict=True)), (z, d, own, lim)
+            assert s.layers[-1].x == pytest.approx(d)     # the shear takes the rest
+            if d == 0.03:
+                # the linear chain would tilt the lid further than the folds allow
+                free = state_at(z, (d, 0.0), params=linear).layers[-1].tilt_y
+                assert s.layers[-1].tilt_y < free - math.radians(2)
+    # the lid's tilt saturates: less tilt per mm of pull at 30 mm than at 5 mm
+    t5, t30 = (state_at(0.05, (d, 0.0)).layers[-1].tilt_y / d for d in (0.005, 0.03))
+    assert t30 < 0.8 * t5
+    # a stack near full extension has little room: it tilts less than a half-extended one
+    assert state_at(0.1, (0.02, 0.0)).layers[-1].tilt_y < \
+        0.5 * state_at(0.05, (0.02, 0.0)).layers[-1].tilt_y
+    # the hand's pull in the dynamic plant solves the same limited chain (both axes at once)
+    pl = Plant()
+    pl.reset(h_m=0.046)
+    pl.set_hand(HandInput(grip=True, target_xy_m=(0.025, 0.02),
+                          regulator_gauge_pa=pl.static_pressure_pa(0.05)))
+    pl.step(100)
+    lim = _fold_limits(p, pl.bellow_heights())
+    assert all(t <= a + 1e-3 for t, a in zip(_own_tilts(pl.state()), lim, strict=True))
+
+
 def test_state_round_trips_through_the_flat_vector():
     s = state_at(0.04, lateral_m=(0.003, -0.002), t_ns=123_000_000)
     back = SimState.from_array(s.to_array())

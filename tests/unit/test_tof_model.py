@@ -47,14 +47,43 @@ def test_out_of_range_status_codes():
     # underflow: a negative part offset larger than the distance
     m = TofModel(TofParams(sigma_ref_mm=0.0, offset_mm=-30.0)).measure(state_at(0.012), rng)
     assert m.range_mm is None and m.status == STATUS_UNDERFLOW
-    # no target: every ray leaves (lid tilted to the vertical): no convergence
-    gone = replace(far, layers=far.layers[:-1] + (LayerPose(z=0.05, tilt_y=1.5707963),))
+    # no target: the lid stands vertical half a metre aside, so every ray leaves: no convergence
+    gone = replace(far, layers=far.layers[:-1] + (LayerPose(x=0.5, z=0.05, tilt_y=1.5707963),))
     m = TofModel().measure(gone, rng)
     assert m.range_mm is None and m.status == STATUS_MAX_CONVERGENCE
     # a dark lid (no tape) converges slower
     dark = TofModel(TofParams(refl_tape=0.04))
     assert dark.measure(state_at(0.08), rng).duration_s > TofModel().measure(
         state_at(0.08), rng).duration_s
+
+
+def test_convergence_times_follow_the_datasheet():
+    """Single shot = pre-calibration 3.2 ms + return convergence + readout averaging 4.4 ms;
+    a 3 % target at 50 mm converges in 4.35 ms (datasheet), the tape at its floor."""
+    rng = np.random.default_rng(3)
+    p = TofParams()
+    grey = TofModel(TofParams(refl_tape=0.03, refl_black=0.03))
+    s50 = state_at(0.05)                                # its lid moved to 50 mm exactly: 3 %
+    s50 = replace(s50, layers=s50.layers[:-1] + (replace(s50.layers[-1], z=p.ref_distance_m),))
+    m = grey.measure(s50, rng)
+    assert m.status == STATUS_VALID
+    assert m.duration_s == pytest.approx((p.precal_ms + 4.35 + p.readout_ms) * 1e-3, rel=0.02)
+    # the retro-reflective tape returns far more light: the shot is as short as it gets
+    tape = TofModel().measure(state_at(0.05), rng)
+    assert tape.duration_s == pytest.approx((p.precal_ms + p.conv_min_ms + p.readout_ms) * 1e-3)
+    assert 0.008 <= tape.duration_s <= 0.013          # SIM-FACTS: ~8-13 ms a single shot
+    # convergence time grows as 1/signal ~ d^2: the same dark lid twice as far takes 4x longer
+    lid100 = replace(s50.layers[-1], z=2 * s50.layers[-1].z)
+    m2 = grey.measure(replace(s50, layers=s50.layers[:-1] + (lid100,)), rng)
+    conv = m2.duration_s * 1e3 - p.precal_ms - p.readout_ms
+    assert m2.status == STATUS_VALID and conv == pytest.approx(4 * 4.35, rel=0.1)
+    # a black lid with no tape still ranges at 100 mm (it converges, slowly) ...
+    black = TofModel(TofParams(refl_tape=0.04))
+    assert black.measure(state_at(0.1), rng).status == STATUS_VALID
+    # ... but not at 220 mm, where convergence would outlast the 49 ms maximum
+    assert black.measure(s50, rng).status == STATUS_VALID
+    far = replace(s50, layers=s50.layers[:-1] + (replace(s50.layers[-1], z=0.22),))
+    assert black.measure(far, rng).status == STATUS_MAX_CONVERGENCE
 
 
 def test_tilted_shifted_lid_reads_long_against_the_poi():
@@ -103,7 +132,7 @@ def test_linear_calibration_on_a_lateral_run(capsys):
         print(f'\nToF calibrated z RMSE: undisturbed {r_und:.2f} mm (paper 1.37), '
               f'lateral motion {r_dis:.2f} mm (paper 6.19)')
     assert 0.8 < r_und < 2.0
-    assert r_dis > 1.3 * r_und
+    assert r_dis > 2.5 * r_und         # "several times more" (paper 4.5x)
 
 
 def test_tof_node_maps_status_codes_to_rep117_ranges():

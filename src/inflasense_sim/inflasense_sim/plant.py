@@ -19,7 +19,10 @@ and inverted, so the lid (the one mass) integrates ``m a = p A - m g - F_stack(H
 c v`` with a Dahl friction element that gives the stack a few mm of hysteresis. The weakest folds
 open first because each bellow has its own opening force. A hand gripping the marker frame pulls
 it laterally (and tilts it a little) through a spring; the stack answers quasi-statically as a
-chain of shear and bending springs whose stiffness grows with pressure.
+chain of shear and bending springs whose stiffness grows with pressure. A bellow's bending is
+bounded by its folds: its rim cannot sink below the collapsed height nor rise past full
+extension, so its tilt saturates, ``phi = phi_max tanh(M / (k phi_max))`` with
+``tan phi_max = min(h - h_min, h_max - h) / radius`` [D]; what the folds refuse, the shear takes.
 
 Constants are marked [S] sourced, [D] derived, [A] assumed (see /work/shared/SIM-FACTS.md).
 """
@@ -127,6 +130,9 @@ class PlantParams:
     bend_area_moment_m4: float = 1.886e-5  # [D] pi R^4/4 at R = 70 mm: pressure moment p I_A / h
     hand_k_lat_n_per_m: float = 1500.0  # [A] the person positions the grip by eye: stiff
     hand_k_rot_nm_per_rad: float = 0.02  # [A] fingers holding the grip loosely: weak on its tilt
+    fold_room_min_m: float = 0.0005  # [A] a taut or flat bellow still tilts ~0.4 deg (slack)
+    fold_iterations: int = 12        # secant iterations of the fold limit, at most
+    fold_tol_rad: float = 2.0e-4     # ... until no bellow's tilt moves more than this
     # pneumatics
     temp_k: float = 293.15           # [A] room temperature, isothermal model [D]
     dead_volume_m3: float = 1.5e-4   # [A] camera fixture, flange, hoses
@@ -445,6 +451,41 @@ def _solve2(a11: float, a12: float, a21: float, a22: float, b1: float, b2: float
     return (b1 * a22 - a12 * b2) / det, (a11 * b2 - a21 * b1) / det
 
 
+def _fold_limits(p: PlantParams, hs: list[float]) -> list[float]:
+    """Largest tilt (rad) of each bellow: its rim, ``radius_m`` from the axis, can neither fold
+    below the collapsed height nor stretch past full extension (inextensible fabric) [D]."""
+    out = []
+    for h, b in zip(hs, p.bellows, strict=True):
+        room = min(h - b.h_min_m, b.h_max_m - h)
+        out.append(math.atan(max(room, p.fold_room_min_m) / p.radius_m))
+    return out
+
+
+def _lid_loads(p: PlantParams, k_s: list[float], k_r: list[float], z_top: list[float],
+               z_mid: list[float], targets, hand_xy, hand_tilt) -> list[tuple[float, float]]:
+    """(force, moment) on the lid per plane, for a rigid target or the hand springs.
+
+    Plane 0: x with its tilt about +y (normal toward +x); plane 1: y with the tilt toward +y
+    (a rotation about -x)."""
+    c11, c12, c22 = _lid_compliance(k_s, k_r, z_top, z_mid)
+    loads = []
+    for ax in (0, 1):
+        if targets is not None:
+            d_t, th_t = targets[ax]
+            if th_t is None:
+                loads.append((d_t / c11, 0.0))
+            else:
+                loads.append(_solve2(c11, c12, c12, c22, d_t, th_t))
+        else:
+            # hand springs kl (lateral) and kr (wrist) on the lid: (I + C K) u = C K u_h
+            kl, kr = p.hand_k_lat_n_per_m, p.hand_k_rot_nm_per_rad
+            xh, th = hand_xy[ax], (hand_tilt[1] if ax == 0 else -hand_tilt[0])
+            u1, u2 = _solve2(1.0 + c11 * kl, c12 * kr, c12 * kl, 1.0 + c22 * kr,
+                             c11 * kl * xh + c12 * kr * th, c12 * kl * xh + c22 * kr * th)
+            loads.append((kl * (xh - u1), kr * (th - u2)))
+    return loads
+
+
 def build_state(p: PlantParams, hs: list[float], p_gauge: float, t_ns: int,
                 hand_xy: tuple[float, float] | None,
                 hand_tilt: tuple[float, float] = (0.0, 0.0),
@@ -474,26 +515,27 @@ def build_state(p: PlantParams, hs: list[float], p_gauge: float, t_ns: int,
         k_s = k_r = z_top = z_mid = None          # straight stack: nothing to solve
     if targets is not None or hand_xy is not None:
         k_s, k_r, z_top, z_mid = _lateral_chain(p, hs, p_gauge)
-        c11, c12, c22 = _lid_compliance(k_s, k_r, z_top, z_mid)
-    # plane 0: x with its tilt about +y (normal toward +x); plane 1: y with the tilt toward +y
-    # (a rotation about -x).
-    for ax in (0, 1):
-        if targets is not None:
-            d_t, th_t = targets[ax]
-            if th_t is None:
-                f, m = d_t / c11, 0.0
-            else:
-                f, m = _solve2(c11, c12, c12, c22, d_t, th_t)
-        elif hand_xy is not None:
-            # hand springs kl (lateral) and kr (wrist) on the lid: (I + C K) u = C K u_h
-            kl, kr = p.hand_k_lat_n_per_m, p.hand_k_rot_nm_per_rad
-            xh, th = hand_xy[ax], (hand_tilt[1] if ax == 0 else -hand_tilt[0])
-            u1, u2 = _solve2(1.0 + c11 * kl, c12 * kr, c12 * kl, 1.0 + c22 * kr,
-                             c11 * kl * xh + c12 * kr * th, c12 * kl * xh + c22 * kr * th)
-            f, m = kl * (xh - u1), kr * (th - u2)
-        else:
-            continue
-        disp[ax], tilt[ax] = _chain_response(k_s, k_r, z_top, z_mid, f, m)
+        lev = [z_top[-1] - zm for zm in z_mid]
+        lim = _fold_limits(p, hs)
+        k_eff = list(k_r)
+        for _ in range(p.fold_iterations):
+            (f0, m0), (f1, m1) = _lid_loads(p, k_s, k_eff, z_top, z_mid, targets, hand_xy,
+                                            hand_tilt)
+            # secant stiffness of each bellow at the tilt its moment gives on the fold limit:
+            # tilt = limit tanh(linear tilt / limit)
+            step = 0.0
+            for k in range(n):
+                mk = math.hypot(m0 + f0 * lev[k], m1 + f1 * lev[k])
+                x = mk / (k_r[k] * lim[k])
+                k_new = k_r[k] * (x / math.tanh(x) if x > 1e-6 else 1.0)
+                step = max(step, abs(mk / k_eff[k] - mk / k_new))
+                k_eff[k] = k_new
+            if step < p.fold_tol_rad:
+                break
+        loads = _lid_loads(p, k_s, k_eff, z_top, z_mid, targets, hand_xy, hand_tilt)
+        for ax in (0, 1):
+            f, m = loads[ax]
+            disp[ax], tilt[ax] = _chain_response(k_s, k_eff, z_top, z_mid, f, m)
     layers = []
     z = 0.0
     for k in range(n):

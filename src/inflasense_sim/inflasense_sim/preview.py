@@ -61,7 +61,7 @@ def panel(frame: np.ndarray, filters: dict[str, np.ndarray], title: str) -> np.n
 
 def write_preview(out_dir: str | Path, renderer: FisheyeRenderer | None = None,
                   elongations_mm: Sequence[float] = (10, 20, 35, 50, 70),
-                  lateral_mm: Sequence[float] = (0, 8),
+                  lateral_mm: Sequence[float] = (0, 15, 30),
                   states: Sequence[SimState] | None = None, seed: int = 0) -> list[Path]:
     """Render preview PNGs into ``out_dir`` (created if missing).
 

@@ -29,7 +29,12 @@ UNDISTURBED_S = 19.0          # [S] the paper's ToF trajectory is undisturbed up
 
 Z_MIN_M = 0.015               # [A] elongation targets of the person (the plant spans ~10..107 mm)
 Z_MAX_M = 0.095
-LATERAL_MAX_M = 0.015         # [A] lateral pushes of a few to ~15 mm (brief)
+#: Largest lateral push of the grip (m) [D]. The paper gives no amplitude. Its ToF result does
+#: constrain it: the calibrated ToF error under lateral motion is about offset x tan(lid tilt)
+#: (the beam meets the tilted lid off its centre), and with the tilt the bellows' folds allow,
+#: 1.37 -> 6.19 mm calls for pushes up to ~35 mm, a quarter of the 140 mm diameter. The same
+#: hand moves the grip in `collect`, so the camera is trained over the range it is tested on.
+LATERAL_MAX_M = 0.035
 TILT_MAX_RAD = math.radians(3.0)  # [A] a wrist does not hold the grip perfectly level
 HUMAN_GAIN_PA_PER_M_S = 3000.0    # [A] 10 mm off -> the regulator turned by 30 Pa/s
 HUMAN_BELIEF_ERR = 0.05           # [A] the person's feel of the regulator is off by up to 5 %

@@ -9,9 +9,13 @@ fabric) or the lid (the tape or the black fabric around it), each a tilted, shif
 plant puts it. The reported range is the return-signal weighted mean of the ray lengths (a ToF
 sensor integrates the phase of everything that comes back [A]), offset [A], quantized to whole
 mm [S], with shot-noise-like noise whose sigma grows as the return signal falls [A, SIM-FACTS
-1-2 mm on bright targets]. Weak returns take longer to converge; beyond the maximum convergence
-time the sensor gives up with status 7 [S]. Out-of-range readings carry the datasheet's status
-codes [S]: 14 underflow, 15 overflow, 11 SNR too low.
+1-2 mm on bright targets]. A single shot is the range pre-calibration (3.2 ms), the return
+convergence and the readout averaging (4.4 ms at the default period) [S: datasheet]. Early
+convergence stops at a fixed photon count, so the convergence time goes as 1 / return signal,
+scaled so that a 3 % target at 50 mm takes the datasheet's 4.35 ms [S]; the tape converges at a
+floor of 0.5 ms [A]. Beyond the maximum convergence time the sensor gives up with status 7 [S].
+Out-of-range readings carry the datasheet's status codes [S]: 14 underflow, 15 overflow, 11 SNR
+too low.
 
 So the calibrated ToF error grows under lateral motion for geometric reasons: the lid tilts, the
 beam meets it off its centre, and the cone may clip the rings of the bellows below.
@@ -69,10 +73,14 @@ class TofParams:
     offset_mm: float = 2.5           # [A] part-to-part range offset (the calibration absorbs it)
     sigma_ref_mm: float = 1.25       # [A] noise on the tape at the reference distance
     ref_distance_m: float = 0.05     # [A] reference of noise and convergence
-    conv_ref_ms: float = 4.0         # [A] convergence on the tape at 50 mm (single shot ~8 ms [S])
-    precal_ms: float = 3.2           # [S] range pre-calibration + readout ~3.2 ms
+    conv_dark_ms: float = 4.35       # [S] return convergence on a 3 % target at 50 mm (datasheet)
+    dark_reflectance: float = 0.03   # [S] the 3 % target of that figure
+    conv_min_ms: float = 0.5         # [A] floor: the reference array converges too
+    precal_ms: float = 3.2           # [S] range pre-calibration, 3.2 ms
+    readout_ms: float = 4.4          # [S] readout averaging 1.3 + 48 x 0.0645 ms (default period)
     max_convergence_ms: float = 49.0  # [S] default SYSRANGE__MAX_CONVERGENCE_TIME
-    snr_min: float = 0.02            # [A] relative return below which status 11 is given
+    snr_min: float = 0.1             # [A] return, relative to the 3 % target at 50 mm, below
+    #                                  which status 11 is given (no ambient light inside)
     max_range_mm: float = 200.0      # [S] overflow ~200 mm
 
 
@@ -119,6 +127,10 @@ class TofModel:
         from .plant import state_at
         ref = self._returns(state_at(self.p.ref_distance_m))
         self._sig_ref = ref[1]
+        # the datasheet's 3 % target at 50 mm, level on the axis: s = rho cos^3 / d^2 per ray
+        cz = self._dirs[:, 2]
+        self._dark_rel = float(np.mean(self.p.dark_reflectance * cz ** 3)) / (
+            self.p.ref_distance_m ** 2 * self._sig_ref)
 
     def _returns(self, state: SimState) -> tuple[float, float]:
         """(signal-weighted mean ray length (m), relative return signal) for ``state``.
@@ -175,13 +187,14 @@ class TofModel:
         if sig <= 0.0 or not math.isfinite(dist):
             return TofMeasurement(None, STATUS_MAX_CONVERGENCE,
                                   (p.precal_ms + p.max_convergence_ms) * 1e-3, 0.0)
-        # the count of returned photons per time falls with the signal: convergence takes longer
-        conv_ms = p.conv_ref_ms / sig
+        # early convergence stops at a fixed photon count: the time grows as the return falls
+        dark = sig / self._dark_rel
+        conv_ms = max(p.conv_dark_ms / dark, p.conv_min_ms)
         if conv_ms > p.max_convergence_ms:
             return TofMeasurement(None, STATUS_MAX_CONVERGENCE,
                                   (p.precal_ms + p.max_convergence_ms) * 1e-3, sig)
-        duration = (p.precal_ms + conv_ms) * 1e-3
-        if sig < p.snr_min:
+        duration = (p.precal_ms + conv_ms + p.readout_ms) * 1e-3
+        if dark < p.snr_min:
             return TofMeasurement(None, STATUS_SNR, duration, sig)
         # early convergence stops at a fixed photon count, so the noise grows only mildly as the
         # return weakens (far or dark targets: 3-5 mm [SIM-FACTS]) [A]

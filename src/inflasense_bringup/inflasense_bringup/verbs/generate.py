@@ -67,7 +67,7 @@ def main(args: argparse.Namespace) -> int:
         from inflasense_sim.plant import state_at
         from inflasense_sim.preview import write_preview
         states = [state_at(z * 1e-3, (x * 1e-3, 0.0)) for z in (10, 20, 35, 50, 70)
-                  for x in (0, 8)]
+                  for x in (0, 15, 30)]
         paths = write_preview(args.preview, states=states, seed=spec.seed)
         print(f'preview: {len(paths)} files in {args.preview}')
     sys.stdout.flush()
