@@ -131,7 +131,7 @@ class PlantParams:
     hand_k_lat_n_per_m: float = 1500.0  # [A] the person positions the grip by eye: stiff
     hand_k_rot_nm_per_rad: float = 0.02  # [A] fingers holding the grip loosely: weak on its tilt
     fold_room_min_m: float = 0.0005  # [A] a taut or flat bellow still tilts ~0.4 deg (slack)
-    fold_iterations: int = 12        # secant iterations of the fold limit, at most
+    fold_iterations: int = 20        # secant iterations of the fold limit, at most
     fold_tol_rad: float = 2.0e-4     # ... until no bellow's tilt moves more than this
     # pneumatics
     temp_k: float = 293.15           # [A] room temperature, isothermal model [D]
@@ -434,14 +434,18 @@ def _chain_response(k_s: list[float], k_r: list[float], z_top: list[float],
     return disp, tilt
 
 
-def _lid_compliance(k_s: list[float], k_r: list[float], z_top: list[float],
-                    z_mid: list[float]) -> tuple[float, float, float]:
-    """Compliance (c11, c12, c22) of the lid: (displacement, tilt) per (force, moment)."""
-    top = z_top[-1]
-    lev = [top - zm for zm in z_mid]
-    c11 = sum(1.0 / k for k in k_s) + sum(a * a / k for a, k in zip(lev, k_r, strict=True))
-    c12 = sum(a / k for a, k in zip(lev, k_r, strict=True))
-    c22 = sum(1.0 / k for k in k_r)
+def _lid_compliance(shear: float, lev: list[float], lev2: list[float], k_r: list[float]
+                    ) -> tuple[float, float, float]:
+    """Compliance (c11, c12, c22) of the lid: (displacement, tilt) per (force, moment).
+
+    ``shear``: the sum of the bellows' shear compliances; ``lev``, ``lev2``: each bellow's lever
+    from its mid-height to the lid, and its square; ``k_r``: their bending stiffnesses."""
+    c11, c12, c22 = shear, 0.0, 0.0
+    for a, a2, k in zip(lev, lev2, k_r, strict=True):
+        ik = 1.0 / k
+        c11 += a2 * ik
+        c12 += a * ik
+        c22 += ik
     return c11, c12, c22
 
 
@@ -461,13 +465,14 @@ def _fold_limits(p: PlantParams, hs: list[float]) -> list[float]:
     return out
 
 
-def _lid_loads(p: PlantParams, k_s: list[float], k_r: list[float], z_top: list[float],
-               z_mid: list[float], targets, hand_xy, hand_tilt) -> list[tuple[float, float]]:
-    """(force, moment) on the lid per plane, for a rigid target or the hand springs.
+def _lid_loads(p: PlantParams, c: tuple[float, float, float], targets, hand_xy, hand_tilt
+               ) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(force, moment) on the lid per plane, for a rigid target or the hand springs, given the
+    lid compliance ``c`` = (c11, c12, c22).
 
     Plane 0: x with its tilt about +y (normal toward +x); plane 1: y with the tilt toward +y
     (a rotation about -x)."""
-    c11, c12, c22 = _lid_compliance(k_s, k_r, z_top, z_mid)
+    c11, c12, c22 = c
     loads = []
     for ax in (0, 1):
         if targets is not None:
@@ -483,7 +488,35 @@ def _lid_loads(p: PlantParams, k_s: list[float], k_r: list[float], z_top: list[f
             u1, u2 = _solve2(1.0 + c11 * kl, c12 * kr, c12 * kl, 1.0 + c22 * kr,
                              c11 * kl * xh + c12 * kr * th, c12 * kl * xh + c22 * kr * th)
             loads.append((kl * (xh - u1), kr * (th - u2)))
-    return loads
+    return loads[0], loads[1]
+
+
+def _fold_limited_bending(p: PlantParams, hs: list[float], k_s: list[float], k_r: list[float],
+                          lev: list[float], targets, hand_xy, hand_tilt
+                          ) -> tuple[list[float], tuple[tuple[float, float], ...]]:
+    """Secant bending stiffness of each bellow on its fold limit, and the lid loads with it.
+
+    Each bellow's tilt is ``limit tanh(M / (k_r limit))`` for its moment ``M``: iterate the
+    secant stiffness ``M / tilt`` until no tilt moves by more than ``fold_tol_rad``.
+    """
+    lim = _fold_limits(p, hs)
+    k_eff = list(k_r)
+    shear = sum(1.0 / k for k in k_s)
+    lev2 = [a * a for a in lev]
+    for _ in range(p.fold_iterations):
+        (f0, m0), (f1, m1) = _lid_loads(p, _lid_compliance(shear, lev, lev2, k_eff), targets,
+                                        hand_xy, hand_tilt)
+        step = 0.0
+        for k, a in enumerate(lev):
+            mk = math.hypot(m0 + f0 * a, m1 + f1 * a)
+            x = mk / (k_r[k] * lim[k])
+            k_new = k_r[k] * x / math.tanh(x) if x > 1e-6 else k_r[k]
+            step = max(step, abs(mk / k_eff[k] - mk / k_new))
+            k_eff[k] = k_new
+        if step < p.fold_tol_rad:
+            break
+    loads = _lid_loads(p, _lid_compliance(shear, lev, lev2, k_eff), targets, hand_xy, hand_tilt)
+    return k_eff, loads
 
 
 def build_state(p: PlantParams, hs: list[float], p_gauge: float, t_ns: int,
@@ -516,23 +549,7 @@ def build_state(p: PlantParams, hs: list[float], p_gauge: float, t_ns: int,
     if targets is not None or hand_xy is not None:
         k_s, k_r, z_top, z_mid = _lateral_chain(p, hs, p_gauge)
         lev = [z_top[-1] - zm for zm in z_mid]
-        lim = _fold_limits(p, hs)
-        k_eff = list(k_r)
-        for _ in range(p.fold_iterations):
-            (f0, m0), (f1, m1) = _lid_loads(p, k_s, k_eff, z_top, z_mid, targets, hand_xy,
-                                            hand_tilt)
-            # secant stiffness of each bellow at the tilt its moment gives on the fold limit:
-            # tilt = limit tanh(linear tilt / limit)
-            step = 0.0
-            for k in range(n):
-                mk = math.hypot(m0 + f0 * lev[k], m1 + f1 * lev[k])
-                x = mk / (k_r[k] * lim[k])
-                k_new = k_r[k] * (x / math.tanh(x) if x > 1e-6 else 1.0)
-                step = max(step, abs(mk / k_eff[k] - mk / k_new))
-                k_eff[k] = k_new
-            if step < p.fold_tol_rad:
-                break
-        loads = _lid_loads(p, k_s, k_eff, z_top, z_mid, targets, hand_xy, hand_tilt)
+        k_eff, loads = _fold_limited_bending(p, hs, k_s, k_r, lev, targets, hand_xy, hand_tilt)
         for ax in (0, 1):
             f, m = loads[ax]
             disp[ax], tilt[ax] = _chain_response(k_s, k_eff, z_top, z_mid, f, m)
