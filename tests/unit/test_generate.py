@@ -157,3 +157,23 @@ def test_cli_preview_writes_the_renderer_pictures(tmp_path):
     pngs = sorted((tmp_path / 'prev').glob('*.png'))
     assert len(pngs) >= 10 and all(p.stat().st_size > 1000 for p in pngs)
     assert 'preview:' in r.stdout
+
+
+def test_a_generate_worker_does_not_import_scipy():
+    """Each pool worker pays its imports: the sim's identity base transform needs no scipy
+    (importing scipy.spatial took ~0.35 s of a ~1 s worker start)."""
+    import subprocess
+    import sys
+    code = ('import sys\n'
+            'from inflasense_sim.dataset import GenerateSpec, _init_worker, default_renderer\n'
+            '_init_worker(default_renderer, GenerateSpec(scenario="lateral", frames=2, seed=1))\n'
+            'print(sorted(m for m in sys.modules if m.split(".")[0] == "scipy"))\n')
+    r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == '[]'
+    # a configured base pose still gets its transform (scipy imported then, where it is used)
+    from inflasense_mocap_bridge.backends import MocapSample
+    from inflasense_mocap_bridge.node import MocapConfig, base_transform
+    tf = base_transform(MocapConfig(base_origin_m=[0.0, 0.0, 0.1]))
+    out = tf(MocapSample((0.0, 0.0, 0.15), (0.0, 0.0, 0.0, 1.0), 0, False, 0))
+    assert out.position[2] == pytest.approx(0.05)

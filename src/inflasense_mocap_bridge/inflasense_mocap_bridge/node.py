@@ -24,7 +24,6 @@ from inflasense_common.params import check, declare_config
 from inflasense_sim.feed import create_backend
 
 from .backends import BACKENDS, MocapSample
-from .transform import WorldToBase
 
 
 @dataclass(frozen=True)
@@ -70,6 +69,8 @@ def base_transform(cfg: MocapConfig) -> Callable[[MocapSample], MocapSample]:
     origin, quat = tuple(cfg.base_origin_m), tuple(cfg.base_quat_xyzw)
     if origin == (0.0, 0.0, 0.0) and quat == (0.0, 0.0, 0.0, 1.0):
         return lambda sample: sample      # the sim's default: spare 0.5 ms per frame of scipy
+    # imported here: scipy.spatial takes ~0.35 s to import, paid by every generate worker
+    from .transform import WorldToBase
     return WorldToBase(origin, quat).apply
 
 

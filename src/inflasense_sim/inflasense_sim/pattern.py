@@ -110,10 +110,12 @@ def paint_mask(pat: LayerPattern, size_px: int, mm_per_px: float,
     c = (n - 1) / 2.0
     ax = (np.arange(n, dtype=np.float32) - c) * m_per_sub
     x, y = np.meshgrid(ax, ax)
-    r = np.hypot(x, y)
-    phi = np.arctan2(y, x) - pat.ring_phase_rad
+    # the dashed ring: angles only where the ring's band is (a few % of the sheet)
+    iy, ix = np.nonzero(np.abs(np.hypot(x, y) - pat.ring_radius_m) <= RING_WIDTH_M / 2)
+    phi = np.arctan2(y[iy, ix], x[iy, ix]) - pat.ring_phase_rad
     dash = np.mod(phi * (RING_DASHES / (2 * np.pi)), 1.0) < RING_DUTY
-    mask = ((np.abs(r - pat.ring_radius_m) <= RING_WIDTH_M / 2) & dash).astype(np.float32)
+    mask = np.zeros((n, n), np.float32)
+    mask[iy[dash], ix[dash]] = 1.0
     # dots: sub-sample coverage from the exact distance (the supersampling does the rest)
     rad = DOT_DIAMETER_M / 2 / m_per_sub
     h = int(np.ceil(rad)) + 2
