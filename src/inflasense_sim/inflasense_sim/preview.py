@@ -120,9 +120,9 @@ def contact_sheet(states: Sequence[SimState], renderer: FisheyeRenderer | None =
 
 
 def docs_figure(path: str | Path = 'docs/preview.png') -> Path:
-    """Write the README's picture: plant states at 12, 35 and 60 mm (+8, -4 mm lateral)."""
+    """Write the README's picture: plant states at 12, 35 and 60 mm (+20, -8 mm lateral)."""
     from .plant import state_at
-    sts = [state_at(0.012), state_at(0.035), state_at(0.060, (0.008, -0.004))]
+    sts = [state_at(0.012), state_at(0.035), state_at(0.060, (0.020, -0.008))]
     p = Path(path)
     cv2.imwrite(str(p), contact_sheet(sts), [cv2.IMWRITE_PNG_COMPRESSION, 9])
     return p
