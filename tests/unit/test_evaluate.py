@@ -27,6 +27,11 @@ def test_summary_reports_missing_frames_and_splits(tmp_path):
     assert s['latency_ms']['p50'] == 2.0 and s['rate_hz'] == 4.5
     text = ev.format_table({'bag': 'b', 'camera': s, 'undisturbed_s': 0.45})
     assert 'missing 1' in text and 'WARNING: 1 of 10 frames got no estimate' in text
+    assert 'p50 2.00 ms, p99' in text and '(3 estimates)' in text
+    # a control recording's estimates carry no receipt times: say so, not "nan ms"
+    rec = ev.CameraEval(t, est, truth, np.array([]), duration_s=2.0).summary(0)
+    text = ev.format_table({'bag': 'b', 'camera': rec})
+    assert 'latency image -> estimate: not measured' in text and 'nan' not in text
     ev.write_json(tmp_path / 'r.json', ev.flatten_for_json({'bag': 'b', 'camera': s}))
     back = json.loads((tmp_path / 'r.json').read_text())
     assert back['frames'] == 10 and back['estimated'] == 9 and set(back['rmse_mm']) == set('xyz')

@@ -238,7 +238,9 @@ def format_table(result: dict[str, Any]) -> str:
             f'{"camera max |err| (mm)":24}{mx["x"]:9.3f}{mx["y"]:9.3f}{mx["z"]:9.3f}'
             f'   (max norm {mx["norm"]:.3f})',
             f'latency image -> estimate: p50 {lat["p50"]:.2f} ms, p99 {lat["p99"]:.2f} ms '
-            f'({lat["n"]} estimates)',
+            f'({lat["n"]} estimates)' if lat['n'] else
+            'latency image -> estimate: not measured (a recording holds no receipt times; '
+            'a replay with --model measures it)',
         ]
         if 'rate_hz' in cam:
             lines.append(f'estimates per second during the replay: {cam["rate_hz"]:.1f}')
