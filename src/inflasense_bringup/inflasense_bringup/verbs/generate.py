@@ -64,11 +64,9 @@ def main(args: argparse.Namespace) -> int:
           f"{res['frames_per_s']:.0f} frames/s")
     print(f'messages: {counts}')
     if args.preview:
-        from inflasense_sim.plant import state_at
         from inflasense_sim.preview import write_preview
-        states = [state_at(z * 1e-3, (x * 1e-3, 0.0)) for z in (10, 20, 35, 50, 70)
-                  for x in (0, 15, 30)]
-        paths = write_preview(args.preview, states=states, seed=spec.seed)
+        # its default grid: plant states at 10..70 mm elongation, 0, 15 and 30 mm lateral
+        paths = write_preview(args.preview, seed=spec.seed)
         print(f'preview: {len(paths)} files in {args.preview}')
     sys.stdout.flush()
     return 0
