@@ -13,8 +13,10 @@
   <exec_depend>inflasense_features</exec_depend>
   <exec_depend>inflasense_mocap_bridge</exec_depend>
   <exec_depend>inflasense_tof</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

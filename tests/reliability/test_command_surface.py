@@ -3,9 +3,10 @@
 Every subscription and service of every node of ``inflasense launch sim`` is listed with the
 rclpy graph API. Commands are taken only on /elongation/setpoint (elongation_ctrl_node),
 /pressure/setpoint (pressure_node) and pressure_node's ~/emergency_stop and ~/reset; the other
-subscriptions are the graph's own data flow; every node has the standard ROS parameter
-services, whose parameters are read-only (set_parameters is refused). Out-of-range setpoints are
-refused or clamped: the pressure never exceeds the limit.
+subscriptions are the graph's own data flow and, in lockstep, its sim time (/clock for every
+node but sim_node, the participants' /sim/lockstep reports for sim_node); every node has the
+standard ROS parameter services, whose parameters are read-only (set_parameters is refused).
+Out-of-range setpoints are refused or clamped: the pressure never exceeds the limit.
 """
 from __future__ import annotations
 
@@ -32,6 +33,8 @@ DATA_FLOW = {'sim_node': {'/valves/duty'}, 'camera_node': {'/sim/state'},
              'tof_node': {'/sim/state'}, 'mocap_node': {'/sim/state'},
              'pressure_node': {'/sim/state'}, 'elongation_ctrl_node': {'/estimate/position'},
              'setpoint_sequence': {'/estimate/position'}}   # waits for the first estimate
+# lockstep (the sim profile's default): the simulated time
+SIM_TIME = {n: {'/clock'} for n in NODES if n != 'sim_node'} | {'sim_node': {'/sim/lockstep'}}
 PARAM_SERVICES = {'describe_parameters', 'get_parameter_types', 'get_parameters',
                   'list_parameters', 'set_parameters', 'set_parameters_atomically',
                   'get_type_description'}
@@ -64,13 +67,14 @@ def test_command_surface_of_the_sim_graph(procs, probe, model_path):
     wait_until(lambda: all(len(g.get_service_names_and_types_by_node(n, '/')) >= 6
                            for n in NODES), 30, 'the services of every node')
     wait_until(lambda: all({t for t, _ in g.get_subscriber_names_and_types_by_node(n, '/')}
-                           >= COMMANDS.get(n, set()) | DATA_FLOW[n] for n in NODES), 30,
+                           >= COMMANDS.get(n, set()) | DATA_FLOW[n] | SIM_TIME[n]
+                           for n in NODES), 30,
                'the subscriptions of every node')
     surface = {}
     for n in NODES:
         subs = {t for t, _ in g.get_subscriber_names_and_types_by_node(n, '/')}
         srvs = {s for s, _ in g.get_service_names_and_types_by_node(n, '/')}
-        assert subs == COMMANDS.get(n, set()) | DATA_FLOW[n], (n, subs)
+        assert subs == COMMANDS.get(n, set()) | DATA_FLOW[n] | SIM_TIME[n], (n, subs)
         own = {s.rsplit('/', 1)[1] for s in srvs if s.startswith(f'/{n}/')}
         assert {s for s in srvs if not s.startswith(f'/{n}/')} == set(), (n, srvs)
         assert own - PARAM_SERVICES == COMMAND_SERVICES.get(n, set()), (n, own)

@@ -1,13 +1,14 @@
 """Faults under a running ``inflasense launch sim`` (the whole closed loop, real processes).
 
 - SIGKILL of each node the profile marks respawn (camera, features, estimator, tof, mocap): the
-  launcher starts it again within 2 s and its topic flows again; the others are left alone.
+  launcher starts it again within 2 s and its topic flows again (in lockstep: the simulator goes
+  on once the new node joins); the others are left alone.
 - SIGKILL of a node not marked respawn (elongation_ctrl_node, a controller): the launch stops,
   names it and its status in one line, exits 1, and the valves end in the safe state.
-- With ``--keep-going``: a camera that stops delivering (SIGSTOP) makes the elongation loop go
-  open loop and then vent (setpoint 0 Pa gauge) and recover when frames come back (SIGCONT); a
-  mocap dropout stops only /mocap/pose; SIGKILL of elongation_ctrl_node leaves pressure_node
-  without setpoints: its own watchdog vents the actuator.
+- With ``--keep-going --realtime``: a camera that stops delivering (SIGSTOP) makes the
+  elongation loop go open loop and then vent (setpoint 0 Pa gauge) and recover when frames
+  come back (SIGCONT); a mocap dropout stops only /mocap/pose; SIGKILL of elongation_ctrl_node
+  leaves pressure_node without setpoints: its own watchdog vents the actuator.
 """
 from __future__ import annotations
 
@@ -102,7 +103,9 @@ def test_sigkill_of_every_node_kind_under_launch_sim(procs, probe, model_path):
 
 
 def test_camera_and_mocap_dropouts_and_a_crashed_controller(procs, probe, model_path):
-    p = launch(procs, probe, model_path, '--keep-going')
+    # on the wall clock: in lockstep a stopped camera stops sim time with it, and nothing goes
+    # stale (the reaction to a dropout is a real-time matter)
+    p = launch(procs, probe, model_path, '--keep-going', '--realtime')
     cam, mocap, ctrl = (pids(p, n)[-1] for n in ('camera_node', 'mocap_node',
                                                  'elongation_ctrl_node'))
     wait_until(lambda: max(gauge(probe, '/sim/pressure')[-20:], default=0.0) > 60.0, 60,

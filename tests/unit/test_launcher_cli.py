@@ -178,8 +178,42 @@ def test_print_shows_the_exact_command_of_each_node(tmp_path):
     assert r.returncode == 0, r.stderr
     params = ROOT / 'src' / 'inflasense_bringup' / 'config' / 'sim.yaml'
     assert f'params file: {params}' in r.stdout
+    # in lockstep: on sim time, the user's -p last (it wins)
     assert (f'-m inflasense_estimator.node --ros-args -r __node:=estimator_node --params-file '
-            f'{params} -p estimator_node:model_path:=m.npz') in r.stdout
+            f'{params} -p estimator_node:use_sim_time:=true '
+            f'-p estimator_node:model_path:=m.npz') in r.stdout
     assert re.search(rf'record \(started first, stopped last\):\n  \S+ -m inflasense_bringup'
-                     rf'\.cli record -o {bag} /features .*/camera/image_raw', r.stdout)
+                     rf'\.cli record -o {bag} --use-sim-time --lockstep recorder /features '
+                     rf'.*/camera/image_raw', r.stdout)
     assert not bag.exists()
+
+
+def test_a_sim_profile_runs_in_lockstep_unless_asked_for_real_time():
+    lockstep = run_cli('launch', 'sim', '--print', '--duration', '20',
+                       '-p', 'estimator_node.model_path:=m.npz')
+    assert lockstep.returncode == 0, lockstep.stderr
+    sim = re.search(r'^sim_node .*\n  (.*)$', lockstep.stdout, re.M).group(1)
+    assert '-p sim_node:lockstep:=true' in sim
+    assert '-p sim_node:duration_s:=20.0' in sim
+    participants = re.search(r"lockstep_participants:=\[(.*?)\]", sim).group(1).split(', ')
+    assert 'recorder' not in participants      # no --record
+    assert participants == ['camera_node', 'features_node', 'estimator_node', 'tof_node',
+                            'mocap_node', 'pressure_node', 'elongation_ctrl_node',
+                            'setpoint_sequence']
+    for name in participants:
+        assert f'-p {name}:use_sim_time:=true' in lockstep.stdout
+    skipped = run_cli('launch', 'sim', '--print', '--skip', 'tof_node',
+                      '-p', 'estimator_node.model_path:=m.npz')
+    assert 'tof_node' not in re.search(r'lockstep_participants:=\[(.*?)\]',
+                                       skipped.stdout).group(1)
+    real = run_cli('launch', 'sim', '--print', '--realtime', '--duration', '20',
+                   '-p', 'estimator_node.model_path:=m.npz')
+    assert real.returncode == 0, real.stderr
+    assert '-p sim_node:lockstep:=false' in real.stdout
+    assert 'use_sim_time' not in real.stdout and 'duration_s' not in real.stdout
+    hw = run_cli('launch', 'hardware', '--print', '--skip', 'estimator_node')
+    assert hw.returncode == 0, hw.stderr
+    assert 'use_sim_time' not in hw.stdout and 'lockstep' not in hw.stdout
+    refused = run_cli('launch', 'hardware', '--realtime', '--print', '--skip', 'estimator_node')
+    assert refused.returncode != 0 and '--realtime applies to the sim profiles' in \
+        refused.stderr

@@ -92,17 +92,10 @@ def test_effective_opening_models_the_dead_band():
     assert np.allclose(eff, [0.0, 0.08, 0.28, 1.0])
 
 
-def _read_after_put(b, feed, state, timeout=2.0):
-    """Put a state and read once the backend's sampling thread has taken it."""
-    import time
+def _read_after_put(b, feed, state):
+    """Put a state and read (the backend takes what the feed got at each reading)."""
     n = b.reads
     feed.put(state)
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        with b._lock:
-            if b._samples and b._samples[-1][0] == state.t_ns:
-                break
-        time.sleep(0.0005)
     v = b.read_pressure_pa()
     assert b.reads == n + 1
     return v
@@ -152,3 +145,27 @@ def test_sim_sensor_averages_over_the_pwm_period():
                  for i in range(20)]
     assert reads[0] - P_ATM_PA == pytest.approx(145.0)     # 100 (t=0) and 190 (t=5 ms)
     assert np.allclose(np.array(reads[1:]) - P_ATM_PA, 195.0)
+
+
+def test_sim_sensor_on_sim_time_reads_the_period_ending_at_its_instant():
+    """On sim time a reading is for an instant: the states of the PWM period ending then,
+    none after it, whatever else the feed holds; fresh by sim time, not by the wall clock."""
+    import time
+    from types import SimpleNamespace
+
+    from inflasense_sim.backends.pressure import SimPressure
+    from inflasense_sim.feed import StateFeed
+    from inflasense_sim.state import SimState
+    feed = StateFeed()
+    cfg = SimpleNamespace(sensor_noise_pa=0.0, sensor_quantum_pa=0.0,
+                          measurement_timeout_s=0.05, pwm_period_s=0.01)
+    ms = 1_000_000
+    with SimPressure(cfg, feed=feed) as b:
+        feed.put_many([SimState(t_ns=i * 5 * ms, p_gauge_pa=10.0 * i) for i in range(10)])
+        # (10 ms, 20 ms]: 15 and 20 ms -> 30 and 40 Pa; the states after 20 ms do not count
+        assert b.read_pressure_pa(at_ns=20 * ms) - P_ATM_PA == pytest.approx(35.0)
+        time.sleep(0.1)      # longer than the timeout on the wall clock: still fresh
+        assert b.read_pressure_pa(at_ns=45 * ms) - P_ATM_PA == pytest.approx(85.0)
+        assert b.read_pressure_pa(at_ns=45 * ms + 50 * ms) is not None   # within 50 ms
+        assert b.read_pressure_pa(at_ns=45 * ms + 51 * ms) is None       # stale in sim time
+        assert b.status()['behind'] == 1     # the one read before the state of its instant

@@ -245,12 +245,44 @@ def _descendants(pid: int) -> dict[str, int]:
     return out
 
 
+def lockstep_benchmark(cli: Cli, sim_seconds: float = 20.0, *, model: Path,
+                       params: Sequence[str] = (),
+                       progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """``inflasense launch sim --duration SIM_SECONDS --record`` in lockstep: the real-time
+    factor sim_node reports, and the estimates per sim second the bag holds."""
+    import re
+    say = progress or (lambda s: None)
+    with tempfile.TemporaryDirectory(prefix='inflasense_lockstep_') as tmp:
+        bag = Path(tmp) / 'run'
+        argv = [*cli, 'launch', 'sim', '--duration', f'{sim_seconds:g}', '--record', str(bag),
+                '-p', f'estimator_node.model_path:={Path(model).resolve()}']
+        for p in params:
+            argv += ['-p', p]
+        say(f'lockstep: {sim_seconds:g} s of sim time')
+        t0 = time.monotonic()
+        r = subprocess.run(argv, env=ros_env(), capture_output=True, text=True,
+                           timeout=max(600.0, sim_seconds * 30), preexec_fn=pdeathsig_preexec())
+        wall = time.monotonic() - t0
+        m = re.search(r'of sim time in ([\d.]+) s \(real-time factor ([\d.]+)\)', r.stderr)
+        if r.returncode != 0 or m is None:
+            raise BenchError(f'launch sim (lockstep) failed ({r.returncode}): '
+                             f'{r.stderr[-500:]}')
+        with BagReader(bag) as reader:
+            counts = {t: info.count for t, info in reader.topic_info.items()}
+    est = counts.get('/estimate/position', 0)
+    return {'sim_seconds': sim_seconds, 'sim_wall_s': float(m.group(1)),
+            'real_time_factor': float(m.group(2)), 'launch_wall_s': round(wall, 1),
+            'estimates': est, 'estimates_per_sim_s': round(est / sim_seconds, 2),
+            'mocap_poses': counts.get('/mocap/pose', 0)}
+
+
 def soak_benchmark(cli: Cli, seconds: float = 600.0, profile: str = 'sim', *,
                    model: Path | None = None,
                    settle_s: float = 20.0, sample_s: float = 10.0,
                    params: Sequence[str] = (),
                    progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run ``inflasense launch PROFILE`` for ``seconds``; follow every image to its estimate.
+    """Run ``inflasense launch PROFILE --realtime`` for ``seconds``; follow every image to its
+    estimate.
 
     Every /camera/image_raw stamp must come back on /features and /estimate/position (reliable
     topics; the estimates copy the image header). Resident memory of each node is sampled every
@@ -275,7 +307,7 @@ def soak_benchmark(cli: Cli, seconds: float = 600.0, profile: str = 'sim', *,
     for p in params:
         extra += ['-p', p]
     launcher = subprocess.Popen(
-        [*cli, 'launch', profile,
+        [*cli, 'launch', profile, '--realtime',
          '--duration', str(seconds + settle_s + 5), *extra],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         start_new_session=True, preexec_fn=pdeathsig_preexec())

@@ -27,10 +27,11 @@ from pathlib import Path
 from typing import Any
 
 from inflasense_common.errors import InflasenseError
+from inflasense_common.stamps import fill_stamp
 
 from .bagio import BagError, BagReader, UnknownTypeError, message_class, qos_to_rclpy
 
-__all__ = ['MAX_DEPTH', 'PlayOptions', 'PlayResult', 'play_bag', 'use_fast_acks']
+__all__ = ['CLOCK_TOPIC', 'MAX_DEPTH', 'PlayOptions', 'PlayResult', 'play_bag', 'use_fast_acks']
 
 #: publisher history depth at most this (a topic with more messages keeps the last ones)
 MAX_DEPTH = 10000
@@ -56,6 +57,9 @@ class PlayOptions:
             writers in their turn.
         match_grace_s: after the publishers matched, this long for the subscribers to match
             them in their turn (s).
+        clock_hz: > 0: publish /clock (rosgraph_msgs/Clock) at this rate from the start of
+            playback, the bag time of the playback position (log times of the bag), for nodes
+            with ``use_sim_time``; a /clock recorded in the bag is then not played.
     """
 
     rate: float = 1.0
@@ -70,12 +74,15 @@ class PlayOptions:
     settle_s: float = 1.5
     min_discovery_s: float = 3.5
     match_grace_s: float = 0.3
+    clock_hz: float = 0.0
 
     def validate(self) -> None:
         if not self.rate > 0:
             raise InflasenseError(f'rate must be > 0, got {self.rate}')
         if self.start_offset_s < 0 or self.delay_s < 0 or self.wait_subscribers < 0:
             raise InflasenseError('start offset, delay and wait-subscribers must be >= 0')
+        if self.clock_hz < 0:
+            raise InflasenseError(f'clock rate must be > 0 Hz, got {self.clock_hz}')
 
 
 @dataclass
@@ -198,17 +205,59 @@ def _wait_discovery(node: Any, pubs: dict[str, Any], opts: PlayOptions,
     return time.monotonic() - t0
 
 
+CLOCK_TOPIC = '/clock'
+
+
+class _BagClock:
+    """/clock at ``hz``: the bag time of the playback position (``bag_t0`` at wall ``t0``,
+    advancing ``rate`` times as fast as the wall clock)."""
+
+    def __init__(self, node: Any, hz: float, rate: float, stop: threading.Event) -> None:
+        from rosgraph_msgs.msg import Clock
+        self._Clock = Clock
+        self._pub = node.create_publisher(Clock, CLOCK_TOPIC, 10)
+        self._period = 1.0 / hz
+        self._rate = rate
+        self._base: tuple[float, int] | None = None
+        self._halt = threading.Event()
+        self._stop = stop
+        self._thread = threading.Thread(target=self._run, name='bag-clock', daemon=True)
+        self.published = 0
+
+    def start(self, t0: float, bag_t0: int) -> None:
+        """(Re)start at the bag time ``bag_t0`` (a loop starts again at the bag's start)."""
+        self._base = (t0, bag_t0)
+        if not self._thread.is_alive():
+            self._thread.start()
+
+    def _run(self) -> None:
+        while not (self._halt.is_set() or self._stop.is_set()):
+            base = self._base
+            if base is not None:
+                t0, bag_t0 = base
+                msg = self._Clock()
+                fill_stamp(msg.clock, bag_t0 + int((time.monotonic() - t0) * self._rate * 1e9))
+                self._pub.publish(msg)
+                self.published += 1
+            self._halt.wait(self._period)
+
+    def stop(self) -> None:
+        self._halt.set()
+        if self._thread.is_alive():
+            self._thread.join(1.0)
+
+
 def play_bag(path: str | Path, *, rate: float = 1.0, loop: bool = False,
              topics: Sequence[str] = (), start_offset_s: float = 0.0, delay_s: float = 0.0,
              wait_subscribers: int = 0, discovery_timeout_s: float = 10.0,
-             stop: threading.Event | None = None,
+             clock_hz: float = 0.0, stop: threading.Event | None = None,
              log: Callable[[str], None] | None = None) -> PlayResult:
     """Publish the messages of the bag at ``path``; returns per-topic counts.
 
     Args:
         path: bag directory, metadata.yaml, or .mcap/.db3 file.
-        rate, loop, topics, start_offset_s, delay_s, wait_subscribers, discovery_timeout_s:
-            see :class:`PlayOptions`.
+        rate, loop, topics, start_offset_s, delay_s, wait_subscribers, discovery_timeout_s,
+            clock_hz: see :class:`PlayOptions`.
         stop: set it (from another thread or a signal handler) to end early.
         log: progress lines (None: quiet).
 
@@ -217,7 +266,7 @@ def play_bag(path: str | Path, *, rate: float = 1.0, loop: bool = False,
     """
     opts = PlayOptions(rate=rate, loop=loop, topics=tuple(topics), start_offset_s=start_offset_s,
                        delay_s=delay_s, wait_subscribers=wait_subscribers,
-                       discovery_timeout_s=discovery_timeout_s)
+                       discovery_timeout_s=discovery_timeout_s, clock_hz=clock_hz)
     opts.validate()
     stop = stop if stop is not None else threading.Event()
     say = log or (lambda s: None)
@@ -231,6 +280,9 @@ def play_bag(path: str | Path, *, rate: float = 1.0, loop: bool = False,
             say(f'[WARN] {w}')
         info = reader.topic_info
         want = list(opts.topics) or sorted(info)
+        if opts.clock_hz and CLOCK_TOPIC in want:
+            want.remove(CLOCK_TOPIC)
+            say(f'[WARN] not playing the recorded {CLOCK_TOPIC}: --clock publishes it')
         if unknown := [t for t in want if t not in info]:
             raise BagError(f'{reader.path}: no topic {", ".join(unknown)} in this bag '
                            f'(it has {", ".join(sorted(info)) or "no topics"})')
@@ -268,6 +320,7 @@ def play_bag(path: str | Path, *, rate: float = 1.0, loop: bool = False,
                 stop.wait(opts.delay_s)
             t_start = time.monotonic()
             first_ns = reader.start_ns + int(opts.start_offset_s * 1e9)
+            clock = _BagClock(node, opts.clock_hz, opts.rate, stop) if opts.clock_hz else None
             while pubs and not stop.is_set():
                 t0 = time.monotonic()
                 bag_t0: int | None = None
@@ -279,6 +332,8 @@ def play_bag(path: str | Path, *, rate: float = 1.0, loop: bool = False,
                         continue
                     if bag_t0 is None:
                         bag_t0 = m.t_ns
+                        if clock is not None:
+                            clock.start(t0, bag_t0)
                     due = t0 + (m.t_ns - bag_t0) / 1e9 / opts.rate
                     delay = due - time.monotonic()
                     if delay > 0 and stop.wait(delay):
@@ -291,6 +346,8 @@ def play_bag(path: str | Path, *, rate: float = 1.0, loop: bool = False,
                         continue
                     break
                 break
+            if clock is not None:
+                clock.stop()
             result.stopped = stop.is_set()
             # every reliable message acknowledged by every reader matched by now (late ones
             # included) before the writers go; bounded, as a reader may have died

@@ -24,6 +24,7 @@ import shutil
 import signal
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -64,6 +65,12 @@ class RecordOptions:
             behind (a loaded machine) without loss; memory is used only while it is behind
             (1000 640x480 mono8 images: 307 MB).
         discovery_period_s: how often the graph is polled for new topics and publishers (s).
+        use_sim_time: stamp each message in the bag with the last /clock time received (as
+            ``ros2 bag record --use-sim-time``); messages before the first /clock get its time.
+            Otherwise the middleware's receive time (system clock).
+        lockstep_name: with ``use_sim_time``, take part in a lockstep simulation as the node of
+            this name: the simulator starts only once every named topic that has a publisher is
+            subscribed (``inflasense_common.lockstep``), so the bag misses no first message.
     """
 
     topics: tuple[str, ...] = ()
@@ -75,6 +82,8 @@ class RecordOptions:
     max_size_bytes: int = 0
     depth: int = 1000
     discovery_period_s: float = 0.1
+    use_sim_time: bool = False
+    lockstep_name: str = ''
 
     def validate(self) -> None:
         if not (self.topics or self.all_topics or self.regex):
@@ -172,6 +181,7 @@ class Recorder:
         self.result = RecordResult(self.path)
         self._stop = threading.Event()
         self._writer_error: BaseException | None = None
+        self._early: deque[tuple[str, bytes]] = deque()
 
     # -- discovery ---------------------------------------------------------------------------
 
@@ -236,10 +246,23 @@ class Recorder:
             durability=(DurabilityPolicy.TRANSIENT_LOCAL if transient
                         else DurabilityPolicy.VOLATILE))
         put = self._q.put
+        if self.options.use_sim_time:
+            clock = self._node.get_clock()
+            early = self._early
 
-        def on_message(data: bytes, info: dict[str, Any]) -> None:
-            # the middleware's receive time (ns, system clock), not the executor's later one
-            put((topic, info.get('received_timestamp') or time.time_ns(), data))
+            def on_message(data: bytes, info: dict[str, Any]) -> None:
+                t = clock.now().nanoseconds
+                if not t:                       # no /clock yet: wait for its first time
+                    early.append((topic, data))
+                    return
+                while early:
+                    top, d = early.popleft()
+                    put((top, t, d))
+                put((topic, t, data))
+        else:
+            def on_message(data: bytes, info: dict[str, Any]) -> None:
+                # the middleware's receive time (ns, system clock), not the executor's later one
+                put((topic, info.get('received_timestamp') or time.time_ns(), data))
         self._subs[topic] = self._node.create_subscription(cls, topic, on_message, profile,
                                                            raw=True)
         self._offers[topic] = {offer(i) for i in pubs}
@@ -337,10 +360,18 @@ class Recorder:
         rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
         t0 = time.monotonic()
         try:
-            self._node = rclpy.create_node(f'inflasense_recorder_{os.getpid()}', context=ctx,
-                                           enable_rosout=False, start_parameter_services=False)
+            from rclpy.parameter import Parameter
+            self._node = rclpy.create_node(
+                o.lockstep_name or f'inflasense_recorder_{os.getpid()}', context=ctx,
+                enable_rosout=False,
+                start_parameter_services=False, parameter_overrides=[
+                    Parameter('use_sim_time', Parameter.Type.BOOL, o.use_sim_time)])
             executor = SingleThreadedExecutor(context=ctx)
             executor.add_node(self._node)
+            if o.use_sim_time and o.lockstep_name:
+                from inflasense_common.lockstep import LockstepReporter
+                LockstepReporter(self._node, inputs=lambda: (
+                    sorted(self._named), sorted(self._subs))).join()
             self.log(f'Recording to {self.path} ({o.storage})')
             next_discovery = 0.0
             waiting_logged = False
@@ -360,6 +391,9 @@ class Recorder:
             if not self.result.stop_reason:
                 self.result.stop_reason = 'stopped'
             # Stop receiving first, then let the writer drain what was received.
+            while self._early:        # /clock never came: their receive order, at time 0
+                top, d = self._early.popleft()
+                self._q.put((top, 0, d))
             for sub in self._subs.values():
                 self._node.destroy_subscription(sub)
             self._subs.clear()

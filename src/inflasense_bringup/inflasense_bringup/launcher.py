@@ -62,6 +62,8 @@ class ProcessSpec:
         cwd: its working directory (default: the launcher's).
         hold_signals: start it with SIGINT/SIGTERM blocked (an rclpy node: ``run_node``
             unblocks them once it handles them; see :func:`hold_stop_signals_preexec`).
+        ends_launch: its exit with status 0 ends the launch (a lockstep simulator that ran
+            its ``duration_s``).
     """
 
     name: str
@@ -73,6 +75,7 @@ class ProcessSpec:
     env: Mapping[str, str] | None = None
     cwd: str | None = None
     hold_signals: bool = False
+    ends_launch: bool = False
 
 
 @dataclass(frozen=True)
@@ -377,6 +380,8 @@ class Launcher:
         if rc == 0:
             child.done = True
             self._log(f'{spec.name} finished (status 0)')
+            if spec.ends_launch:
+                self.request_stop(f'{spec.name} finished')
             return
         self._fail(child, f'exited with {status}')
 

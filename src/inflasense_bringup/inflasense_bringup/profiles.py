@@ -39,7 +39,8 @@ from .launcher import LaunchError, ProcessSpec
 
 __all__ = ['NodeSpec', 'Profile', 'PROFILES', 'ParamsFile', 'Override', 'get_profile',
            'load_profile_file', 'config_dir', 'default_params_path', 'load_params_file',
-           'parse_override', 'missing_modules', 'node_specs', 'record_spec', 'record_topics']
+           'parse_override', 'missing_modules', 'node_specs', 'record_spec', 'record_topics',
+           'RECORDER', 'SIM_NODE', 'sim_time_overrides']
 
 #: Exit status of a node's ``main()`` (``run_node``) on a configuration error: never respawned.
 CONFIG_ERROR_STATUS = 2
@@ -76,12 +77,15 @@ class Profile:
         description: one line for ``--list``.
         nodes: in start order.
         params_file: a file name in :func:`config_dir`, or a path.
+        sim_time: a simulation whose nodes run on sim_node's /clock in lockstep (unless the
+            launch asks for real time).
     """
 
     name: str
     description: str
     nodes: tuple[NodeSpec, ...]
     params_file: str
+    sim_time: bool = False
 
 
 def _sensor(name: str, module: str) -> NodeSpec:
@@ -107,10 +111,10 @@ PROFILES: dict[str, Profile] = {p.name: p for p in (
     Profile('sim', 'the whole closed loop in simulation (hand scenario control, the paper\'s '
             'step series)',
             (_SIM, _CAMERA, _FEATURES, _ESTIMATOR, _TOF, _MOCAP, _PRESSURE, _ELONGATION,
-             _SEQUENCE), 'sim.yaml'),
+             _SEQUENCE), 'sim.yaml', sim_time=True),
     Profile('sim-collect', 'simulated plant with the collect hand scenario and the sensors, no '
             'controllers (record training data live)',
-            (_SIM, _CAMERA, _FEATURES, _TOF, _MOCAP), 'sim-collect.yaml'),
+            (_SIM, _CAMERA, _FEATURES, _TOF, _MOCAP), 'sim-collect.yaml', sim_time=True),
     Profile('hardware', 'the real rig: camera (opencv), LabJack T7 (ToF, valves, pressure), '
             'Vicon',
             (_CAMERA, _FEATURES, _ESTIMATOR, _TOF, _MOCAP, _PRESSURE, _ELONGATION),
@@ -445,11 +449,45 @@ def node_specs(profile: Profile, params: ParamsFile | None, overrides: Sequence[
             argv += ['--params-file', str(params.path)]
         for o in mine:
             argv += ['-p', o.ros_arg()]
+        lockstep_sim = any(o.param == 'duration_s' and o.node == SIM_NODE for o in mine)
         specs.append(ProcessSpec(node.name, tuple(argv), respawn=node.respawn,
                                  respawn_delay_s=node.respawn_delay_s,
                                  final_codes=frozenset({CONFIG_ERROR_STATUS}), env=env,
-                                 hold_signals=_runs_run_node(node.module)))
+                                 hold_signals=_runs_run_node(node.module),
+                                 ends_launch=lockstep_sim))
     return specs
+
+
+#: the node of a sim profile that owns /clock
+SIM_NODE = _SIM.name
+
+
+#: the recorder's node name in a lockstep launch (a participant: see record_spec)
+RECORDER = 'recorder'
+
+
+def sim_time_overrides(profile: Profile, started: Sequence[str], *, lockstep: bool,
+                       duration_s: float | None = None,
+                       recording: bool = False) -> list[Override]:
+    """The parameters that put a sim profile in lockstep or in real time.
+
+    Lockstep: sim_node waits for every other started node of the profile (each one reports on
+    /sim/lockstep, and the recorder when ``recording``) and stops after ``duration_s`` of sim
+    time; the others run with ``use_sim_time``. Real time: sim_node on the wall clock, the
+    others too. Nothing for a profile without sim time (the hardware never runs on sim time).
+    """
+    if not profile.sim_time or SIM_NODE not in started:
+        return []
+    if not lockstep:
+        return [Override(SIM_NODE, 'lockstep', 'false', False)]
+    others = [n for n in started if n != SIM_NODE]
+    waits = others + ([RECORDER] if recording else [])
+    out = [Override(SIM_NODE, 'lockstep', 'true', True),
+           Override(SIM_NODE, 'lockstep_participants', '[' + ', '.join(waits) + ']', waits)]
+    if duration_s is not None:
+        out.append(Override(SIM_NODE, 'duration_s', repr(float(duration_s)), float(duration_s)))
+    out += [Override(n, 'use_sim_time', 'true', True) for n in others]
+    return out
 
 
 def record_topics(images: bool) -> tuple[str, ...]:
@@ -458,7 +496,7 @@ def record_topics(images: bool) -> tuple[str, ...]:
 
 
 def record_spec(bag: str | Path, images: bool, *, env: Mapping[str, str] | None = None,
-                python: str = sys.executable) -> ProcessSpec:
+                python: str = sys.executable, use_sim_time: bool = False) -> ProcessSpec:
     """The recorder child of ``--record``: started first, stopped last, after the nodes.
 
     Raises:
@@ -472,5 +510,6 @@ def record_spec(bag: str | Path, images: bool, *, env: Mapping[str, str] | None 
     if not bag.absolute().parent.is_dir():
         raise LaunchError(f'--record {bag}: directory {bag.absolute().parent} does not exist')
     argv = (python, '-m', 'inflasense_bringup.cli', 'record', '-o', str(bag),
+            *(('--use-sim-time', '--lockstep', RECORDER) if use_sim_time else ()),
             *record_topics(images))
     return ProcessSpec('record', argv, stop_last=True, env=env)

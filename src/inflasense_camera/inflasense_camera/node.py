@@ -17,6 +17,7 @@ from inflasense_common.backend import create_backend
 from inflasense_common.contract import qos
 from inflasense_common.diagnostics import ERROR, OK, WARN, Diagnostics, RateCounter
 from inflasense_common.images import array_to_image
+from inflasense_common.lockstep import LockstepReporter
 from inflasense_common.node_main import run_node
 from inflasense_common.params import declare_config
 from inflasense_common.stamps import fill_stamp
@@ -41,6 +42,10 @@ class CameraNode(Node):
         self.pub_info = self.create_publisher(CameraInfo, '/camera/camera_info',
                                               qos('/camera/camera_info'))
         self._info = fill_camera_info(CameraInfo(), self.calib)
+        # lockstep: the plant may run two frames ahead of the last frame published
+        self.lockstep = LockstepReporter(self, state_lead_s=2.0 / self.cfg.framerate,
+                                         sim_state=self.cfg.backend == 'sim')
+        self.lockstep.join()
         self.rate = RateCounter()
         self.wrong_size = 0
         self._stop = threading.Event()
@@ -78,6 +83,7 @@ class CameraNode(Node):
                     return
                 raise
             self.rate.tick()
+            self.lockstep.done(frame.stamp_ns)
 
     def _status(self) -> tuple[int, str, dict[str, Any]]:
         st = dict(self.backend.status())
@@ -90,7 +96,7 @@ class CameraNode(Node):
             st['wrong_size'] = self.wrong_size
         if rate == 0.0:
             return (WARN if self.cfg.backend == 'sim' else ERROR), 'no frames', st
-        if rate < 0.8 * self.cfg.framerate:
+        if rate < 0.8 * self.cfg.framerate and not self.lockstep.active:   # sim time: RTF
             return WARN, f'rate {rate:.1f} Hz below {self.cfg.framerate:g} Hz', st
         return OK, 'ok', st
 

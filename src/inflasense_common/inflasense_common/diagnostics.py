@@ -41,7 +41,8 @@ def stream_status(rate: RateCounter, rejected: int, last_error: str,
 
 
 class Diagnostics:
-    """Publishes one DiagnosticStatus of ``node`` on /diagnostics every ``period_s``.
+    """Publishes one DiagnosticStatus of ``node`` on /diagnostics every ``period_s`` (wall time;
+    the header stamp is the node's clock).
 
     ``status_fn`` returns ``(level, message, {key: value})``; values are turned into strings.
     """
@@ -54,8 +55,11 @@ class Diagnostics:
         self._node = node
         self._fn = status_fn
         self._hw = hardware_id
+        from rclpy.clock import Clock, ClockType
         self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', qos('/diagnostics'))
-        self._timer = node.create_timer(period_s, self.publish)
+        # on the steady clock: a node on sim time reports while the simulation waits, too
+        self._timer = node.create_timer(period_s, self.publish,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def publish(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue

@@ -25,14 +25,19 @@ class DriverReadLoop:
         publisher: where the messages go.
         to_msg: item -> message, or None for an item that publishes nothing (an occluded frame).
         name: the thread's name.
-        period_s: > 0 paces the reads at this period (a sensor polled at its rate).
+        period_s: > 0 paces the reads at this period (a sensor polled at its rate); not on sim
+            time, where the backend picks the instants it measures.
+        lockstep: a :class:`~inflasense_common.lockstep.LockstepReporter` told the stamp of every
+            item read (its ``stamp_ns``), published or not.
     """
 
     def __init__(self, node: Any, backend: Any, publisher: Any,
                  to_msg: Callable[[Any], Any | None], *, name: str,
-                 period_s: float = 0.0) -> None:
+                 period_s: float = 0.0, lockstep: Any = None) -> None:
         self.node, self.backend, self.publisher, self.to_msg = node, backend, publisher, to_msg
-        self.period_s = float(period_s)
+        self.lockstep = lockstep
+        active = lockstep is not None and lockstep.active
+        self.period_s = 0.0 if active else float(period_s)
         self.rate = RateCounter()
         self.last_error = ''
         self._running = True
@@ -66,6 +71,8 @@ class DriverReadLoop:
                         raise
                     return
                 self.rate.tick()
+            if self.lockstep is not None:
+                self.lockstep.done(item.stamp_ns)
             if period > 0.0:
                 next_t = max(next_t + period, time.monotonic() - period)
                 time.sleep(max(0.0, next_t - time.monotonic()))

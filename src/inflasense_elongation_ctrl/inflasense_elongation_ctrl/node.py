@@ -6,10 +6,17 @@ z = tof_gain * range + tof_offset_m; +-inf readings are ignored, so they age int
 Publishes /pressure/setpoint (FluidPressure, absolute Pa) at ``rate_hz`` once an elongation
 setpoint has arrived; when the feedback is stale it vents (atmospheric setpoint) or holds the
 last pressure (``stale_action``).
+
+With ``use_sim_time`` (a lockstep simulation) the loop runs on /clock: its step at instant t waits
+for the feedback stamped t (the estimate of the frame it belongs to), takes the feedback and the
+elongation setpoints by stamp, and publishes its answer stamped t + 1 / rate_hz, the instant
+pressure_node applies it. Each step reports on /sim/lockstep, so /clock does not reach that
+instant before the answer went out.
 """
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -17,8 +24,10 @@ from rclpy.node import Node
 
 from inflasense_common.contract import P_ATM_PA, qos
 from inflasense_common.diagnostics import OK, WARN, Diagnostics, RateCounter
+from inflasense_common.lockstep import LockstepReporter, StepClock, StepGrid
 from inflasense_common.node_main import run_node
 from inflasense_common.params import check, declare_config
+from inflasense_common.stamps import fill_stamp, to_ns
 
 from .controller import ElongationController, ElongationParams
 
@@ -74,6 +83,9 @@ class ElongationConfig:
         'description': 'lowest elongation setpoint accepted (m); others are refused'})
     z_max_m: float = field(default=0.100, metadata={
         'description': 'highest elongation setpoint accepted (m); others are refused'})
+    lockstep_wait_s: float = field(default=5.0, metadata={
+        'description': 'sim time: a step waits this long (s, wall) for the feedback of its '
+                       'instant, then runs without it (counted in /diagnostics)'})
 
     def validate(self) -> None:
         check(self.feedback in FEEDBACK_TOPICS, 'feedback', 'camera, mocap or tof',
@@ -93,6 +105,7 @@ class ElongationConfig:
               self.stale_action)
         check(self.filter_hz >= 0, 'filter_hz', '>= 0', self.filter_hz)
         check(self.i_zone_m > 0, 'i_zone_m', '> 0', self.i_zone_m)
+        check(self.lockstep_wait_s > 0, 'lockstep_wait_s', '> 0', self.lockstep_wait_s)
 
     def params(self) -> ElongationParams:
         return ElongationParams(
@@ -123,15 +136,27 @@ class ElongationNode(Node):
         import importlib
 
         from geometry_msgs.msg import PointStamped
+        from rclpy.clock import Clock, ClockType
         from sensor_msgs.msg import FluidPressure
         self.cfg = declare_config(self, ElongationConfig)
         self.ctrl = ElongationController(self.cfg.params())
+        self.clock = StepClock(self)
+        self._period_ns = int(round(1e9 / self.cfg.rate_hz))
+        # sim time: inputs by stamp, applied when the step of their instant runs
+        self._setpoints: deque[tuple[int, float]] = deque()
+        self._feedback: deque[tuple[int, float]] = deque()
+        self._fb_newest = -1          # newest feedback stamp received
+        self._pending: deque[tuple[int, float]] = deque()   # steps (instant, wall time due)
+        self._last_step_ns = -1
+        self._grid = StepGrid(self._period_ns)     # sim time: the step instants
+        self.lockstep_timeouts = 0
+        self.late_inputs = 0      # inputs meant for a step that had run already
         topic, type_path = FEEDBACK_TOPICS[self.cfg.feedback]
         mod, _, name = type_path.partition(':')
-        self.create_subscription(getattr(importlib.import_module(mod), name), topic,
-                                 self._on_feedback, qos(topic))
         self.create_subscription(PointStamped, '/elongation/setpoint', self._on_setpoint,
                                  qos('/elongation/setpoint'))
+        self.create_subscription(getattr(importlib.import_module(mod), name), topic,
+                                 self._on_feedback, qos(topic))
         self._FluidPressure = FluidPressure
         self._pub = self.create_publisher(FluidPressure, '/pressure/setpoint',
                                           qos('/pressure/setpoint'))
@@ -139,22 +164,77 @@ class ElongationNode(Node):
         self._fb_rate = RateCounter()
         self._diag = Diagnostics(self, self._status)
         self.create_timer(1.0 / self.cfg.rate_hz, self._tick)
+        self.lockstep = LockstepReporter(self, clock_lead_s=1.0 / self.cfg.rate_hz)
+        if self.clock.sim:
+            self.create_timer(0.1, self._check_wait, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.lockstep.join()
         self.get_logger().info(f'elongation loop at {self.cfg.rate_hz:g} Hz on {topic} '
                                f'({self.cfg.feedback} feedback)')
 
     def _on_feedback(self, msg: Any) -> None:
-        if self.ctrl.feedback(time.monotonic(), feedback_z(self.cfg.feedback, msg, self.cfg)):
-            self._fb_rate.tick()
+        z = feedback_z(self.cfg.feedback, msg, self.cfg)
+        if not self.clock.sim:
+            if self.ctrl.feedback(time.monotonic(), z):
+                self._fb_rate.tick()
+            return
+        stamp = to_ns(msg.header.stamp)
+        if stamp <= self._last_step_ns:
+            self.late_inputs += 1
+        self._feedback.append((stamp, z))
+        self._fb_newest = max(self._fb_newest, stamp)
+        self._run_ready()
 
     def _on_setpoint(self, msg: Any) -> None:
-        if not self.ctrl.set_setpoint(float(msg.point.z)):
+        if self.clock.sim:
+            stamp = to_ns(msg.header.stamp)
+            if stamp <= self._last_step_ns:
+                self.late_inputs += 1
+            self._setpoints.append((stamp, float(msg.point.z)))
+            return
+        self._take_setpoint(float(msg.point.z))
+
+    def _take_setpoint(self, z: float) -> None:
+        if not self.ctrl.set_setpoint(z):
             self.get_logger().warning(
-                f'/elongation/setpoint refused: z = {msg.point.z!r} m (accepted: '
+                f'/elongation/setpoint refused: z = {z!r} m (accepted: '
                 f'{self.cfg.z_min_m:g} .. {self.cfg.z_max_m:g} m)', throttle_duration_sec=1.0)
 
     def _tick(self) -> None:
+        if not self.clock.sim:
+            self._step(self.clock.now_s(), None)
+            return
+        for t_ns in self._grid.due(self.clock.now_ns()):
+            self._pending.append((t_ns, time.monotonic() + self.cfg.lockstep_wait_s))
+        self._run_ready()
+
+    def _run_ready(self, force: bool = False) -> None:
+        """Sim time: run the pending steps whose feedback has come (all of them with force)."""
+        while self._pending and (force or self._fb_newest >= self._pending[0][0]):
+            t_ns, _ = self._pending.popleft()
+            self._last_step_ns = t_ns
+            while self._setpoints and self._setpoints[0][0] <= t_ns:
+                self._take_setpoint(self._setpoints.popleft()[1])
+            while self._feedback and self._feedback[0][0] <= t_ns:
+                stamp, z = self._feedback.popleft()
+                if self.ctrl.feedback(self.clock.stamp_s(stamp), z):
+                    self._fb_rate.tick()
+            self._step(self.clock.stamp_s(t_ns), t_ns + self._period_ns)
+            self.lockstep.report(t_ns + self._period_ns)
+            force = False
+
+    def _check_wait(self) -> None:
+        if self._pending and time.monotonic() > self._pending[0][1]:
+            self.lockstep_timeouts += 1
+            self.get_logger().warning(
+                f'no {self.cfg.feedback} feedback for sim time {self._pending[0][0] * 1e-9:.3f}'
+                f' s after {self.cfg.lockstep_wait_s:g} s: stepping without it',
+                throttle_duration_sec=5.0)
+            self._run_ready(force=True)
+
+    def _step(self, t: float, effective_ns: int | None) -> None:
+        """One control step at ``t``; the answer is stamped ``effective_ns`` (now if None)."""
         was_stale = self.ctrl.stale
-        p = self.ctrl.update(time.monotonic())
+        p = self.ctrl.update(t)
         if self.ctrl.stale != was_stale:
             if self.ctrl.stale:
                 self.get_logger().warning(
@@ -166,7 +246,10 @@ class ElongationNode(Node):
         if p is None:
             return
         m = self._FluidPressure(fluid_pressure=P_ATM_PA + p, variance=0.0)
-        m.header.stamp = self.get_clock().now().to_msg()
+        if effective_ns is None:
+            m.header.stamp = self.get_clock().now().to_msg()
+        else:
+            fill_stamp(m.header.stamp, effective_ns)
         m.header.frame_id = 'inflasense_base'
         self._pub.publish(m)
         self._rate.tick()
@@ -178,7 +261,9 @@ class ElongationNode(Node):
             'rate_hz': f'{self._rate.rate_hz():.1f}',
             'feedback_rate_hz': f'{self._fb_rate.rate_hz():.1f}', 'feedback': self.cfg.feedback,
             'z_setpoint_m': c.z_setpoint, 'z_filtered_m': c.z_filtered,
-            'pressure_setpoint_gauge_pa': c.last_output_pa, 'integral_pa': c.integral_pa}
+            'pressure_setpoint_gauge_pa': c.last_output_pa, 'integral_pa': c.integral_pa,
+            **({'lockstep_timeouts': self.lockstep_timeouts, 'late_inputs': self.late_inputs}
+               if self.clock.sim else {})}
 
 
 def main(args: list[str] | None = None) -> int:

@@ -12,6 +12,11 @@ Default: the paper's Fig. 7 kind of series, steps between 30 and 80 mm including
 As a one-shot command: ``setpoint_sequence --z-mm 50`` publishes one setpoint and exits.
 The current setpoint is republished at ``republish_hz`` so that a controller started late
 still gets it (the topic is volatile).
+
+With ``use_sim_time`` (a lockstep simulation) the series runs in sim time: it starts
+``start_delay_s`` after the stamp of the first feedback message (or at sim time 0), each step
+publishes the setpoint in force one tick (20 ms) ahead, stamped with the instant it takes effect,
+and reports on /sim/lockstep, so the controller has it when that instant comes.
 """
 from __future__ import annotations
 
@@ -26,8 +31,13 @@ from typing import Any
 
 from inflasense_common.contract import FRAME_BASE, qos
 from inflasense_common.errors import ConfigError
+from inflasense_common.lockstep import LockstepReporter, StepClock, StepGrid
 from inflasense_common.node_main import run_node
 from inflasense_common.params import declare_config
+from inflasense_common.stamps import fill_stamp, to_ns
+
+#: the period of the series' timer (s); on sim time also how far ahead a setpoint goes out
+TICK_S = 0.02
 
 #: Step series of the paper's Fig. 7 kind (mm) [A: values chosen within its ~30-80 mm range]
 PAPER_STEPS_MM = (40.0, 60.0, 50.0, 70.0, 30.0, 80.0, 50.0)
@@ -173,6 +183,10 @@ def _make_node(**kwargs: Any) -> Any:
                                               qos('/elongation/setpoint'))
             self._t_created = time.monotonic()
             self._t0: float | None = None
+            self.clock = StepClock(self)
+            self._first_feedback_ns: int | None = None
+            self._grid = StepGrid(int(round(TICK_S * 1e9)))
+            self._done = False
             self._feedback_seen = not self.cfg.wait_for_feedback
             if self.cfg.wait_for_feedback:
                 import importlib
@@ -183,23 +197,46 @@ def _make_node(**kwargs: Any) -> Any:
 
                 def seen(msg: Any) -> None:
                     self._feedback_seen = True
+                    if self._first_feedback_ns is None:
+                        self._first_feedback_ns = to_ns(msg.header.stamp)
                 self.create_subscription(getattr(importlib.import_module(mod), name), topic,
                                          seen, qos(topic))
             self._last_idx: int | None = None
             self._last_pub = -math.inf
-            self.create_timer(0.02, self._tick)
+            self.lockstep = LockstepReporter(self, clock_lead_s=TICK_S)
+            self.create_timer(TICK_S, self._tick)
+            if self.lockstep.active:
+                from rclpy.clock import Clock, ClockType
+                self._join_timer = self.create_timer(
+                    0.05, self._join, clock=Clock(clock_type=ClockType.STEADY_TIME))
             self.get_logger().info(
                 f'{len(self.seq)} setpoint(s): ' +
                 ', '.join(f'{t:g} s: {z * 1000:.1f} mm' for t, z in self.seq[:12]))
 
-        def _publish(self, z: float) -> None:
+        def _join(self) -> None:
+            """Sim time: take part once the subscribers are there (what goes out before is
+            lost), or after wait_timeout_s."""
+            waited = time.monotonic() - self._t_created
+            if (self._pub.get_subscription_count() < self.cfg.wait_subscribers
+                    and waited < self.cfg.wait_timeout_s):
+                return
+            self._join_timer.cancel()
+            self.lockstep.join()
+
+        def _publish(self, z: float, stamp_ns: int | None = None) -> None:
             m = PointStamped()
-            m.header.stamp = self.get_clock().now().to_msg()
+            if stamp_ns is None:
+                m.header.stamp = self.get_clock().now().to_msg()
+            else:
+                fill_stamp(m.header.stamp, stamp_ns)
             m.header.frame_id = FRAME_BASE
             m.point.z = float(z)
             self._pub.publish(m)
 
         def _tick(self) -> None:
+            if self.clock.sim:
+                self._tick_sim()
+                return
             now = time.monotonic()
             if self._t0 is None:
                 waited = now - self._t_created
@@ -222,20 +259,53 @@ def _make_node(**kwargs: Any) -> Any:
                 elif now - self._last_pub > 0.3:   # let the reliable sample get delivered
                     rclpy.try_shutdown()
                 return
+            if self._emit(t, now, None):
+                rclpy.try_shutdown()
+
+        def _tick_sim(self) -> None:
+            """Sim time: every step of the grid up to now."""
+            for s_ns in self._grid.due(self.clock.now_ns()):
+                if self._done:
+                    return
+                self._step_sim(s_ns)
+
+        def _step_sim(self, s_ns: int) -> None:
+            """One step on sim time: the setpoint in force a tick ahead, stamped then."""
+            ahead_ns = s_ns + int(round(TICK_S * 1e9))
+            if self._t0 is None and self._feedback_seen:
+                base = (0.0 if self._first_feedback_ns is None
+                        else self.clock.stamp_s(self._first_feedback_ns))
+                self._t0 = base + self.cfg.start_delay_s
+            done = False
+            if self._t0 is not None:
+                t_ahead = self.clock.stamp_s(ahead_ns)
+                if t_ahead - self._t0 >= 0:
+                    done = self._emit(t_ahead - self._t0, t_ahead, ahead_ns)
+            if done:
+                self.lockstep.leave()
+                self._done = True
+                rclpy.try_shutdown()
+                return
+            self.lockstep.report(ahead_ns)
+
+        def _emit(self, t: float, now: float, stamp_ns: int | None) -> bool:
+            """Publish the step in force at ``t`` s of the series if it changed or is due again;
+            whether the series is done."""
             cur = setpoint_at(self.seq, t, self.cfg.loop, self.cfg.hold_s)
             if cur is None:
-                return
+                return False
             idx, z = cur
             period = 1.0 / self.cfg.republish_hz if self.cfg.republish_hz > 0 else math.inf
             if idx != self._last_idx or now - self._last_pub >= period:
                 if idx != self._last_idx:
                     self.get_logger().info(f'step {idx}: z = {z * 1000:.1f} mm')
-                self._publish(z)
+                self._publish(z, stamp_ns)
                 self._last_idx, self._last_pub = idx, now
             if (self.cfg.exit_when_done and not self.cfg.loop
                     and t >= self.seq[-1][0] + self.cfg.hold_s):
                 self.get_logger().info('sequence done')
-                rclpy.try_shutdown()
+                return True
+            return False
 
     return SetpointSequenceNode()
 

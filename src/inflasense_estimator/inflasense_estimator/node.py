@@ -15,12 +15,16 @@ from inflasense_common.contract import qos
 from inflasense_common.diagnostics import Diagnostics, RateCounter, stream_status
 from inflasense_common.errors import InflasenseError
 from inflasense_common.images import image_to_array
+from inflasense_common.lockstep import LockstepReporter
 from inflasense_common.node_main import run_node
 from inflasense_common.params import check, declare_config
+from inflasense_common.stamps import to_ns
 from inflasense_features.features import blocks_to_features
 
 from .model import PositionModel
 
+#: sim time: how far the plant may run ahead of the last message handled (s, 5 frames at 50 Hz)
+LOCKSTEP_LEAD_S = 0.1
 
 @dataclass(frozen=True)
 class EstimatorConfig:
@@ -50,6 +54,9 @@ class EstimatorNode(Node):
         self._pub = self.create_publisher(PointStamped, '/estimate/position',
                                           qos('/estimate/position'))
         self.create_subscription(Image, '/features', self._on_features, qos('/features'))
+        # lockstep: the plant may run this far ahead of the last message handled
+        self.lockstep = LockstepReporter(self, state_lead_s=LOCKSTEP_LEAD_S)
+        self.lockstep.join()
         self._diag = Diagnostics(self, self._status)
         self.get_logger().info(f'estimator_node ready: {self.cfg.model_path} '
                                f'(S={self.model.S}, axes {self.model.axis_names})')
@@ -61,6 +68,12 @@ class EstimatorNode(Node):
                                 throttle_duration_sec=5.0)
 
     def _on_features(self, msg: Image) -> None:
+        try:
+            self._handle(msg)
+        finally:
+            self.lockstep.done(to_ns(msg.header.stamp))
+
+    def _handle(self, msg: Image) -> None:
         if msg.encoding != '32FC1':
             self._reject(f'encoding {msg.encoding!r}, expected 32FC1')
             return

@@ -12,11 +12,15 @@ from sensor_msgs.msg import Image
 from inflasense_common.contract import qos
 from inflasense_common.diagnostics import Diagnostics, RateCounter, stream_status
 from inflasense_common.images import ImageError, array_to_image, image_to_array
+from inflasense_common.lockstep import LockstepReporter
 from inflasense_common.node_main import run_node
 from inflasense_common.params import check, declare_config
+from inflasense_common.stamps import to_ns
 
 from .features import FeatureError, TwoThreadFeatures, extract_features, features_to_blocks
 
+#: sim time: how far the plant may run ahead of the last message handled (s, 5 frames at 50 Hz)
+LOCKSTEP_LEAD_S = 0.1
 
 @dataclass(frozen=True)
 class FeaturesConfig:
@@ -56,6 +60,9 @@ class FeaturesNode(Node):
         self._pub = self.create_publisher(Image, '/features', qos('/features'))
         self.create_subscription(Image, '/camera/image_raw', self._on_image,
                                  qos('/camera/image_raw'))
+        # lockstep: the plant may run this far ahead of the last message handled
+        self.lockstep = LockstepReporter(self, state_lead_s=LOCKSTEP_LEAD_S)
+        self.lockstep.join()
         self._diag = Diagnostics(self, self._status)
         self.get_logger().info(f'features_node ready: S={self.cfg.S}, '
                                f'{self.cfg.threads} thread(s) per image')
@@ -66,6 +73,12 @@ class FeaturesNode(Node):
             raise ImageError(f'image {w}x{h}, expected {self.cfg.width}x{self.cfg.height}')
 
     def _on_image(self, msg: Image) -> None:
+        try:
+            self._handle(msg)
+        finally:
+            self.lockstep.done(to_ns(msg.header.stamp))
+
+    def _handle(self, msg: Image) -> None:
         try:
             arr = image_to_array(msg)
             if msg.encoding not in ('mono8', 'bgr8'):

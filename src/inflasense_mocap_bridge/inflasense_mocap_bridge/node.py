@@ -20,6 +20,7 @@ from inflasense_common.backend import create_backend
 from inflasense_common.contract import FRAME_BASE, qos
 from inflasense_common.diagnostics import ERROR, OK, WARN, Diagnostics
 from inflasense_common.driver import DriverReadLoop
+from inflasense_common.lockstep import LockstepReporter
 from inflasense_common.messages import pose_stamped
 from inflasense_common.node_main import run_node
 from inflasense_common.params import check, declare_config
@@ -90,11 +91,16 @@ class MocapNode(Node):
         self.transform = base_transform(self.cfg)
         self._occluded = 0
         self.backend = create_backend(self, BACKENDS, self.cfg, on_bad_state=self._bad_state)
+        # lockstep: the plant may run this far ahead of the last state measured
+        self.lockstep = LockstepReporter(self, state_lead_s=0.1,
+                                         sim_state=self.cfg.backend == 'sim')
         from geometry_msgs.msg import PoseStamped
         pub = self.create_publisher(PoseStamped, '/mocap/pose', qos('/mocap/pose'))
-        self._reader = DriverReadLoop(self, self.backend, pub, self._to_msg, name='mocap_read')
+        self._reader = DriverReadLoop(self, self.backend, pub, self._to_msg, name='mocap_read',
+                                      lockstep=self.lockstep)
         self.backend.open()
         self._diag = Diagnostics(self, self._diagnostics, hardware_id=self.cfg.backend)
+        self.lockstep.join()
         self._reader.start()
 
     def _bad_state(self, reason: str) -> None:

@@ -5,11 +5,16 @@ Subscribes /pressure/setpoint (FluidPressure, absolute Pa); publishes /valves/du
 /diagnostics. Services ``~/emergency_stop`` (vent and latch) and ``~/reset`` (std_srvs/Trigger).
 On SIGINT/SIGTERM it calls ``backend.safe_state()`` at once (``on_stop_signal``), then publishes
 a final safe duty [0, 1] (acknowledged) before the ROS context goes down.
+
+With ``use_sim_time`` the loop runs on /clock and is a lockstep participant: a setpoint takes
+effect at its stamp (the instant elongation_ctrl_node meant it for), not when it arrives, and each
+step reports on /sim/lockstep once its duty is out, so the plant never integrates past an instant
+whose duty is undecided.
 """
 from __future__ import annotations
 
 import threading
-import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -19,8 +24,10 @@ from rclpy.node import Node
 from inflasense_common.backend import create_backend
 from inflasense_common.contract import P_ATM_PA, qos
 from inflasense_common.diagnostics import ERROR, OK, WARN, Diagnostics, RateCounter
+from inflasense_common.lockstep import LockstepReporter, StepClock, StepGrid
 from inflasense_common.node_main import run_node
 from inflasense_common.params import check, declare_config
+from inflasense_common.stamps import fill_stamp, to_ns
 
 from .backends import BACKENDS
 from .controller import SAFE_DUTY, Mode, PressureLoop, PressureLoopParams
@@ -147,6 +154,10 @@ class PressureNode(Node):
         from std_srvs.srv import Trigger
         self.cfg = declare_config(self, PressureConfig)
         self.loop = PressureLoop(self.cfg.loop_params())
+        self.clock = StepClock(self)
+        self._period_ns = int(round(1e9 / self.cfg.rate_hz))
+        self._queued: deque[tuple[int, float]] = deque()   # sim time: setpoints by stamp
+        self._grid = StepGrid(self._period_ns)              # sim time: the step instants
         self.backend = create_backend(
             self, BACKENDS, self.cfg,
             on_bad_state=lambda r: self.get_logger().error(r, throttle_duration_sec=2.0))
@@ -171,13 +182,22 @@ class PressureNode(Node):
         self._stopping = False
         self._valve_lock = threading.Lock()   # a stop signal's safe state vs a running tick
         self._timer = self.create_timer(1.0 / self.cfg.rate_hz, self._tick)
+        self.lockstep = LockstepReporter(self, state_lead_s=0.0,
+                                         sim_state=self.cfg.backend == 'sim')
+        self.lockstep.join()
         self.get_logger().info(
             f'pressure loop at {self.cfg.rate_hz:g} Hz, backend {self.cfg.backend}, '
             f'limit {self.cfg.max_pressure_gauge_pa:g} Pa gauge')
 
     # --- callbacks: message -> plain values -> library -> message -------------------------
     def _on_setpoint(self, msg: Any) -> None:
-        ok, reason = self.loop.set_setpoint(time.monotonic(), msg.fluid_pressure - P_ATM_PA)
+        if self.clock.sim:
+            self._queued.append((to_ns(msg.header.stamp), msg.fluid_pressure - P_ATM_PA))
+            return
+        self._take_setpoint(self.clock.now_s(), msg.fluid_pressure - P_ATM_PA)
+
+    def _take_setpoint(self, t: float, p_gauge_pa: float) -> None:
+        ok, reason = self.loop.set_setpoint(t, p_gauge_pa)
         if not ok:
             self._refused += 1
             self.get_logger().warning(f'/pressure/setpoint refused: {reason}',
@@ -186,8 +206,20 @@ class PressureNode(Node):
             self.get_logger().warning(reason, throttle_duration_sec=1.0)
 
     def _tick(self) -> None:
-        t = time.monotonic()
-        p_abs = self.backend.read_pressure_pa()
+        if not self.clock.sim:
+            self._step(self.clock.now_s(), None)
+            return
+        for t_ns in self._grid.due(self.clock.now_ns()):
+            while self._queued and self._queued[0][0] <= t_ns:
+                stamp, p = self._queued.popleft()
+                self._take_setpoint(self.clock.stamp_s(stamp), p)
+            self._step(self.clock.stamp_s(t_ns), t_ns)
+            self.lockstep.report(t_ns + self._period_ns)
+
+    def _step(self, t: float, t_ns: int | None) -> None:
+        """One step of the loop at ``t`` (sim time: at the instant ``t_ns``)."""
+        p_abs = (self.backend.read_pressure_pa() if t_ns is None
+                 else self.backend.read_pressure_pa(at_ns=t_ns))
         self.loop.measure(t, None if p_abs is None else p_abs - P_ATM_PA)
         out = self.loop.update(t)
         with self._valve_lock:
@@ -200,7 +232,10 @@ class PressureNode(Node):
             self._publish_duty(out.inlet, out.outlet)
         if p_abs is not None:
             m = self._FluidPressure(fluid_pressure=float(p_abs), variance=0.0)
-            m.header.stamp = self.get_clock().now().to_msg()
+            if t_ns is None:
+                m.header.stamp = self.get_clock().now().to_msg()
+            else:
+                fill_stamp(m.header.stamp, t_ns)
             m.header.frame_id = 'inflasense_base'
             self._pub_meas.publish(m)
         if out.mode != self._last_mode:

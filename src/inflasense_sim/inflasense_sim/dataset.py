@@ -30,6 +30,7 @@ from inflasense_camera.calibration import CameraCalibration, fill_camera_info
 from inflasense_camera.config import CameraConfig
 from inflasense_common.errors import InflasenseError
 from inflasense_common.images import array_to_image
+from inflasense_common.lockstep import SIM_EPOCH_NS
 from inflasense_common.stamps import fill_stamp
 from inflasense_mocap_bridge.backends import MocapSample
 from inflasense_mocap_bridge.node import MocapConfig, base_transform, pose_msg
@@ -39,8 +40,9 @@ from inflasense_tof.node import TofConfig, range_msg
 from .scenarios import SCENARIOS, Simulation
 from .state import STATE_BATCH
 
-#: stamps of a generated bag start here (2023-11-14T22:13:20Z): fixed, so bags are reproducible
-EPOCH_NS = 1_700_000_000_000_000_000
+#: stamps of a generated bag start here, as those of a lockstep run: fixed, so bags are
+#: reproducible
+EPOCH_NS = SIM_EPOCH_NS
 META_FILE = 'generate.json'
 
 

@@ -20,7 +20,7 @@ from .state import SimState
 class StateFeed:
     """Newest :class:`SimState`, with a condition to wait for the next one."""
 
-    def __init__(self, history: int = 64) -> None:
+    def __init__(self, history: int = 256) -> None:
         self._cond = threading.Condition()
         self._state: SimState | None = None
         self._seq = 0

@@ -20,6 +20,7 @@ from inflasense_common.backend import create_backend
 from inflasense_common.contract import FRAME_TOF, qos
 from inflasense_common.diagnostics import ERROR, OK, WARN, Diagnostics
 from inflasense_common.driver import DriverReadLoop
+from inflasense_common.lockstep import LockstepReporter
 from inflasense_common.node_main import run_node
 from inflasense_common.params import check, declare_config
 from inflasense_common.stamps import fill_stamp
@@ -107,12 +108,17 @@ class TofNode(Node):
         self.cfg = declare_config(self, TofConfig)
         self._last_error = ''
         self.backend = create_backend(self, BACKENDS, self.cfg, on_bad_state=self._bad_state)
+        # lockstep: the plant may run this far ahead of the last state measured
+        self.lockstep = LockstepReporter(self, state_lead_s=0.1,
+                                         sim_state=self.cfg.backend == 'sim')
         pub = self.create_publisher(Range, '/tof/range', qos('/tof/range'))
         self._status_counts: dict[int, int] = {}
         self._reader = DriverReadLoop(self, self.backend, pub, self._to_msg, name='tof_read',
-                                      period_s=1.0 / self.cfg.rate_hz)
+                                      period_s=1.0 / self.cfg.rate_hz,
+                                      lockstep=self.lockstep)
         self.backend.open()
         self._diag = Diagnostics(self, self._diagnostics, hardware_id=self.cfg.backend)
+        self.lockstep.join()
         self._reader.start()
 
     def _bad_state(self, reason: str) -> None:

@@ -3,7 +3,9 @@
 Prints a table of figures against the targets of the project and writes them as JSON with
 ``--json FILE``. Sections run in order; ``--only`` picks some. The graph section streams
 640x480 images at ``--fps`` through real features_node and estimator_node processes and reports
-fps, dropped frames and latency (image stamp -> estimate receipt). The long ones are opt-in:
+fps, dropped frames and latency (image stamp -> estimate receipt). ``sim_graph`` runs the whole
+sim profile in real time (the camera rate it keeps); ``lockstep`` runs it in lockstep for
+``--lockstep-seconds`` of sim time (the real-time factor it reaches). The long ones are opt-in:
 ``--search`` (full 5-fold grid search over S = 1..4, minutes) and ``--soak S`` (the live sim graph
 for S seconds, every image followed to its estimate, memory per node).
 """
@@ -24,7 +26,8 @@ from ..argtypes import positive
 #: this command, as the benchmarks start it in their child processes
 CLI = (sys.executable, '-m', 'inflasense_bringup.cli')
 
-SECTIONS = ('features', 'predict', 'train', 'render', 'plant', 'record', 'graph', 'sim_graph')
+SECTIONS = ('features', 'predict', 'train', 'render', 'plant', 'record', 'graph', 'sim_graph',
+            'lockstep')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,7 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--record-seconds', type=positive, default=10.0,
                         help='record benchmark length (10 s; the target is stated for 60 s)')
     parser.add_argument('--sim-seconds', type=positive, default=30.0,
-                        help='live sim graph check length (30 s)')
+                        help='live sim graph check length, in real time (30 s)')
+    parser.add_argument('--lockstep-seconds', type=positive, default=20.0,
+                        help='sim seconds of the lockstep sim graph run (20), camera at 50 Hz')
     parser.add_argument('--sim-camera-fps', type=positive, default=100.0,
                         help='camera rate asked of the live sim graph (100: what the ELP gives); '
                         'the figure is the rate it keeps')
@@ -69,6 +74,7 @@ def _fmt(v: Any) -> str:
 def run_sections(args: argparse.Namespace) -> dict[str, Any]:
     from inflasense_analysis.benchmark import (
         graph_benchmark,
+        lockstep_benchmark,
         make_image_bag,
         make_model,
         soak_benchmark,
@@ -132,6 +138,9 @@ def run_sections(args: argparse.Namespace) -> dict[str, Any]:
                 out = soak_benchmark(CLI, args.sim_seconds, model=need_model(), settle_s=15.0,
                                      sample_s=5.0, progress=_say, params=[
                                          f'camera_node.framerate:={args.sim_camera_fps:g}'])
+            elif sec == 'lockstep':
+                out = lockstep_benchmark(CLI, args.lockstep_seconds, model=need_model(),
+                                         progress=_say)
             elif sec == 'soak':
                 out = soak_benchmark(CLI, args.soak, model=need_model(), progress=_say)
             else:  # pragma: no cover - argparse restricts the names

@@ -19,6 +19,7 @@ from inflasense_common.ros_env import node_env, ros_env
 from ..launcher import Launcher, LaunchError, ProcessSpec
 from ..profiles import (
     PROFILES,
+    SIM_NODE,
     Profile,
     default_params_path,
     get_profile,
@@ -28,6 +29,7 @@ from ..profiles import (
     node_specs,
     parse_override,
     record_spec,
+    sim_time_overrides,
 )
 
 __all__ = ['add_arguments', 'main']
@@ -57,7 +59,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--skip', action='append', default=[], metavar='NODE',
                         help='do not start this node of the profile; repeatable')
     parser.add_argument('--duration', type=_duration, metavar='S',
-                        help='run S seconds, then shut down cleanly')
+                        help='run S seconds, then shut down cleanly (a sim profile in lockstep: '
+                             'S seconds of sim time; the real-time factor is logged)')
+    parser.add_argument('--realtime', action='store_true',
+                        help='sim profiles: run the simulator against the wall clock and the '
+                             'nodes on the system clock instead of in lockstep on /clock')
     parser.add_argument('--record', metavar='BAG',
                         help='record the contract topics to this new bag while running')
     parser.add_argument('--images', action='store_true',
@@ -122,13 +128,22 @@ def main(args: argparse.Namespace) -> int:
     else:
         params_path = None
     params = load_params_file(params_path) if params_path is not None else None
-    overrides = [parse_override(text) for text in args.param]
+    if args.realtime and not profile.sim_time:
+        raise LaunchError(f'--realtime applies to the sim profiles; {profile.name} runs on the '
+                          'system clock anyway')
+    started_names = [n.name for n in profile.nodes if n.name not in args.skip]
+    lockstep = profile.sim_time and not args.realtime and SIM_NODE in started_names
+    # the user's -p come after: they win over these
+    overrides = sim_time_overrides(profile, started_names, lockstep=not args.realtime,
+                                   duration_s=args.duration if lockstep else None,
+                                   recording=bool(args.record))
+    overrides += [parse_override(text) for text in args.param]
     env = ros_env()
     specs = node_specs(profile, params, overrides, skip=args.skip, env=node_env(env))
     if not specs:
         raise LaunchError(f'nothing to launch: every node of profile {profile.name} is skipped')
     if args.record:
-        specs.insert(0, record_spec(args.record, args.images, env=env))
+        specs.insert(0, record_spec(args.record, args.images, env=env, use_sim_time=lockstep))
     if args.print_only:
         _print_plan(profile, params.path if params is not None else None, specs)
         return 0
@@ -149,7 +164,12 @@ def main(args: argparse.Namespace) -> int:
     specs = [s for s in specs if s.name not in missing]
     where = f', params {params.path}' if params is not None else ''
     _log(f'profile {profile.name}: {len(specs)} processes{where}')
-    result = Launcher(specs, fail_fast=not args.keep_going).run(args.duration)
+    if lockstep:
+        _log('lockstep on sim time' + (f': {args.duration:g} s of sim time, then sim_node ends '
+                                       'the launch' if args.duration else ''))
+    # in lockstep sim_node counts the sim seconds and ends the launch
+    result = Launcher(specs, fail_fast=not args.keep_going).run(
+        None if lockstep else args.duration)
     failures = [f'{name} failed to start ({why})' for name, why in missing.items()]
     for o in result.outcomes.values():
         if o.failure:

@@ -30,6 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='wait until each topic has N subscribers before starting')
     parser.add_argument('--discovery-timeout', type=non_negative, default=10.0, metavar='S',
                         help='bound of the wait for subscribers (default 10 s)')
+    parser.add_argument('--clock', type=positive, nargs='?', const=40.0, default=0.0,
+                        metavar='HZ', help='publish /clock from the bag\'s time at HZ '
+                        '(default 40) for nodes with use_sim_time, as ros2 bag play --clock')
 
 
 def main(args: argparse.Namespace) -> int:
@@ -42,7 +45,8 @@ def main(args: argparse.Namespace) -> int:
         result = play_bag(args.bag, rate=args.rate, loop=args.loop, topics=args.topics,
                           start_offset_s=args.start_offset, delay_s=args.delay,
                           wait_subscribers=args.wait_subscribers,
-                          discovery_timeout_s=args.discovery_timeout, stop=stop,
+                          discovery_timeout_s=args.discovery_timeout, clock_hz=args.clock,
+                          stop=stop,
                           log=lambda s: print(s, flush=True))
     finally:
         restore()

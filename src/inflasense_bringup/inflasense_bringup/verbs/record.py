@@ -31,6 +31,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('-b', '--max-size', type=number(int, minimum=0), default=0,
                         metavar='BYTES', help='stop when the bag reaches BYTES '
                         '(rosbag2 would split files; default: no limit)')
+    parser.add_argument('--use-sim-time', action='store_true',
+                        help='stamp the messages in the bag with the time of /clock (a lockstep '
+                             'simulation) instead of the system clock')
+    parser.add_argument('--lockstep', metavar='NAME', default='',
+                        help='with --use-sim-time: take part in a lockstep simulation as NAME '
+                             '(its sim_node waits until every named topic that has a publisher '
+                             'is subscribed)')
 
 
 def main(args: argparse.Namespace) -> int:
@@ -40,7 +47,8 @@ def main(args: argparse.Namespace) -> int:
         raise BagError(f'{out} exists already, not overwriting')
     opts = RecordOptions(topics=tuple(args.topics), all_topics=args.all, regex=args.regex,
                          exclude=args.exclude, storage=args.storage, duration_s=args.duration,
-                         max_size_bytes=args.max_size)
+                         max_size_bytes=args.max_size, use_sim_time=args.use_sim_time,
+                         lockstep_name=args.lockstep)
     opts.validate()
     stop = threading.Event()
     restore = install_stop_signals(stop)

@@ -18,8 +18,11 @@ BACKENDS = BackendRegistry('pressure', {
 class PressureBackend(Protocol):
     def open(self) -> None: ...
 
-    def read_pressure_pa(self) -> float | None:
-        """Absolute pressure (Pa) now, or None if the sensor cannot be read."""
+    def read_pressure_pa(self, at_ns: int | None = None) -> float | None:
+        """Absolute pressure (Pa) now, or None if the sensor cannot be read.
+
+        ``at_ns``: on sim time, the sim instant of the reading (a simulated sensor measures the
+        plant then; a real sensor measures now and ignores it)."""
 
     def write_duty(self, inlet: float, outlet: float) -> None:
         """Set the PWM duty (0..1) of the inlet and the outlet valve."""

@@ -201,7 +201,7 @@ class LabJackPressure:
         return self._h is not None
 
     # --- PressureBackend ---
-    def read_pressure_pa(self) -> float | None:
+    def read_pressure_pa(self, at_ns: int | None = None) -> float | None:
         if not self._ready():
             return None
         try:

@@ -8,6 +8,10 @@ the state it shows (its capture time), and its noise is drawn from ``default_rng
 the same state gives the same image in every run, whatever the thread timing. A state is rendered
 once: without a new state no frame comes (the plant is the clock). With ``pixel_format: yuyv`` the
 rate is capped where USB 2.0 caps the real camera's uncompressed stream.
+
+In lockstep (the node on sim time) there is no frame clock: every state at or after the next
+frame instant (multiples of the frame period in sim time) is rendered, none skipped, and the
+renders wait for the reader instead of overwriting unread frames.
 """
 from __future__ import annotations
 
@@ -41,7 +45,8 @@ class SimCamera(FedBySimState):
         renderer: a ready renderer (tests); default one built from ``cfg``.
     """
 
-    def __init__(self, cfg: Any, feed: Any = None, renderer: Any = None) -> None:
+    def __init__(self, cfg: Any, feed: Any = None, renderer: Any = None,
+                 lockstep: bool = False) -> None:
         if feed is None:
             raise SimCameraError('the sim camera needs a StateFeed (feed=...)')
         self.cfg = cfg
@@ -53,6 +58,8 @@ class SimCamera(FedBySimState):
             fps = min(fps, cap)
         self.fps = fps
         self.period_s = 1.0 / fps
+        self.period_ns = int(round(1e9 / fps))
+        self.lockstep = bool(lockstep)
         self.encoding = str(cfg.encoding)
         self.seed = int(cfg.seed)
         self._renderer = renderer
@@ -69,6 +76,13 @@ class SimCamera(FedBySimState):
         self._render_s = 0.0
         self.last_error = ''
 
+    @classmethod
+    def for_node(cls, node: Any, cfg: Any, on_bad_state: Any = None) -> SimCamera:
+        from inflasense_common.lockstep import sim_time_active
+        from inflasense_sim.feed import subscribe_state_feed
+        return cls(cfg, feed=subscribe_state_feed(node, on_bad_state),
+                   lockstep=sim_time_active(node))
+
     def open(self) -> None:
         if self._thread is not None:
             return
@@ -82,7 +96,9 @@ class SimCamera(FedBySimState):
             except ValueError as exc:
                 raise ConfigError(f'sim camera: {exc}') from None
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name='sim_camera', daemon=True)
+        self._thread = threading.Thread(
+            target=self._run_lockstep if self.lockstep else self._run, name='sim_camera',
+            daemon=True)
         self._thread.start()
 
     def camera_info(self) -> dict:
@@ -128,6 +144,38 @@ class SimCamera(FedBySimState):
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
 
+    def _run_lockstep(self) -> None:
+        """Every state at or after the next frame instant, rendered in turn (no frame clock)."""
+        from concurrent.futures import ThreadPoolExecutor
+        pool = ThreadPoolExecutor(self.threads, thread_name_prefix='sim_camera_render')
+        seq = 0
+        next_due: int | None = None
+        try:
+            while not self._stop.is_set():
+                got = self.feed.wait_since(seq, 0.1)
+                if not got:
+                    continue
+                if got[0][0] > seq + 1 and seq:
+                    self.drops += got[0][0] - seq - 1      # states the feed no longer had
+                seq = got[-1][0]
+                for _, state in got:
+                    if next_due is None:
+                        next_due = int(state.t_ns)
+                    if state.t_ns < next_due:
+                        continue
+                    next_due += self.period_ns
+                    with self._cond:      # room for one more frame, or wait for the reader
+                        while (len(self._pending) + len(self._frames) > self.threads
+                               and not self._stop.is_set()):
+                            self._cond.wait(0.1)
+                        if self._stop.is_set():
+                            return
+                        fut = pool.submit(self._render, state)
+                        self._pending.append(fut)
+                    fut.add_done_callback(self._collect)
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
     def _render(self, state: Any) -> Frame | None:
         t0 = time.perf_counter()
         try:
@@ -159,7 +207,10 @@ class SimCamera(FedBySimState):
         with self._cond:
             if not self._frames:
                 self._cond.wait(timeout_s)
-            return self._frames.popleft() if self._frames else None
+            frame = self._frames.popleft() if self._frames else None
+            if frame is not None:
+                self._cond.notify_all()        # a lockstep render may wait for the room
+            return frame
 
     def close(self) -> None:
         self._stop.set()

@@ -10,6 +10,9 @@ white noise ``sensor_noise_pa`` (default 1 Pa rms) and quantization ``sensor_qua
 (default 0.1 Pa). Readings older than the measurement timeout (the sim stopped publishing)
 read as None, like a sensor that stopped answering.
 
+On sim time (``use_sim_time``) a reading at instant t is the mean of the states in (t - PWM
+period, t], whatever the moment the node gets to run: the same run gives the same readings.
+
 Anti-aliasing: a reading is the mean of the plant states of the last PWM period
 (``pwm_period_s``), not one instantaneous state. The pressure has a sawtooth ripple at the PWM
 frequency and the 100 Hz control loop samples it at a phase that drifts slowly against the
@@ -20,7 +23,6 @@ averaging over the period.
 """
 from __future__ import annotations
 
-import threading
 import time
 from collections import deque
 from typing import Any
@@ -32,7 +34,17 @@ from inflasense_sim.feed import FedBySimState, StateFeed
 
 
 class SimPressure(FedBySimState):
-    """:class:`~inflasense_pressure.backends.PressureBackend` over a :class:`StateFeed`."""
+    """:class:`~inflasense_pressure.backends.PressureBackend` over a :class:`StateFeed`.
+
+    Args:
+        cfg: pressure_node's config (sensor_noise_pa, sensor_quantum_pa, measurement_timeout_s,
+            seed, pwm_period_s).
+        feed: where the node puts every /sim/state.
+
+    A reading with ``at_ns`` (the node on sim time) is the mean of the states of the PWM period
+    ending at that instant, and fresh while the newest of them is within the measurement timeout
+    of it in sim time; without, the newest states are read and the wall clock decides freshness.
+    """
 
     def __init__(self, cfg: Any, feed: StateFeed) -> None:
         self._feed = feed
@@ -42,42 +54,40 @@ class SimPressure(FedBySimState):
         self._rng = np.random.default_rng(int(getattr(cfg, 'seed', 0)))
         self._window_ns = int(float(getattr(cfg, 'pwm_period_s', 0.01)) * 1e9)
         self._samples: deque[tuple[int, float]] = deque(maxlen=64)
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._seq = 0
         self._t_new = 0.0
         self.duty = (0.0, 1.0)
         self.reads = 0
         self.misses = 0
+        self.behind = 0       # sim time: readings taken before the state of their instant came
 
     def open(self) -> None:
         self._t_new = time.monotonic()
-        if self._thread is None:
-            self._stop.clear()
-            self._thread = threading.Thread(target=self._sample, name='sim-pressure-adc',
-                                            daemon=True)
-            self._thread.start()
 
-    def _sample(self) -> None:
-        """Take every state the feed gets (the sensor sees the plant continuously)."""
-        seq = 0
-        while not self._stop.is_set():
-            got = self._feed.wait_since(seq, 0.05)     # several states come in one message
-            if got:
-                seq = got[-1][0]
-                with self._lock:
-                    self._samples.extend((state.t_ns, state.p_gauge_pa) for _, state in got)
-                    self._seq, self._t_new = seq, time.monotonic()
+    def _take_new(self) -> None:
+        """Move every state the feed got since the last reading into the sample window (the
+        sensor sees the plant continuously)."""
+        got = self._feed.wait_since(self._seq, 0.0)
+        if got:
+            self._seq = got[-1][0]
+            self._samples.extend((state.t_ns, state.p_gauge_pa) for _, state in got)
+            self._t_new = time.monotonic()
 
-    def read_pressure_pa(self) -> float | None:
-        now = time.monotonic()
-        with self._lock:
-            fresh = bool(self._samples) and now - self._t_new <= self._timeout
+    def read_pressure_pa(self, at_ns: int | None = None) -> float | None:
+        self._take_new()
+        if at_ns is not None:
+            t_at = int(at_ns)
+            upto = [(t, p) for t, p in self._samples if t <= t_at]
+            vals = [p for t, p in upto if t > t_at - self._window_ns] or [p for _, p in upto[-1:]]
+            fresh = bool(upto) and (t_at - upto[-1][0]) * 1e-9 <= self._timeout
+            if fresh and upto[-1][0] < t_at:
+                self.behind += 1
+        else:
+            fresh = bool(self._samples) and time.monotonic() - self._t_new <= self._timeout
             if fresh:
                 t_last = self._samples[-1][0]
                 vals = [p for t, p in self._samples if t > t_last - self._window_ns]
-        if not fresh:
+        if not fresh or not vals:
             self.misses += 1
             return None
         self.reads += 1
@@ -94,13 +104,10 @@ class SimPressure(FedBySimState):
 
     def close(self) -> None:
         self.safe_state()
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(1.0)
-            self._thread = None
 
     def status(self) -> dict[str, object]:
         return {'sensor': 'sim', 'reads': self.reads, 'misses': self.misses,
+                'behind': self.behind,
                 'duty_inlet': f'{self.duty[0]:.3f}', 'duty_outlet': f'{self.duty[1]:.3f}'}
 
     def __enter__(self) -> SimPressure:

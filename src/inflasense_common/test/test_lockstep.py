@@ -1,0 +1,103 @@
+"""The lockstep rule of the simulator: how far the plant and /clock may go given the reports."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import pytest
+
+from inflasense_common.lockstep import (
+    LEFT_NS,
+    NO_LEAD,
+    LockstepBarrier,
+    Progress,
+    parse_report,
+)
+
+MS = 1_000_000
+T0 = 1_000 * MS
+
+
+def barrier(**progress: Progress) -> LockstepBarrier:
+    b = LockstepBarrier(progress, T0)
+    for name, p in progress.items():
+        b.update(name, p)
+    return b
+
+
+def test_nothing_starts_before_every_participant_reported():
+    b = LockstepBarrier(['camera_node', '/pressure_node'], T0)
+    assert b.missing() == ['camera_node', 'pressure_node']
+    b.update('pressure_node', Progress(0, 0, NO_LEAD, True))
+    b.update('someone_else', Progress(0))
+    assert b.missing() == ['camera_node']
+    assert b.sim_state_readers() == 1
+
+
+def test_pressure_loop_gates_the_plant_at_its_undecided_step():
+    """state_lead 0: the plant computes the state of the instant the loop acts at next, and no
+    state after it until that step's duty is out."""
+    b = barrier(pressure_node=Progress(T0 + 10 * MS, 0, NO_LEAD))
+    assert b.state_horizon() == T0 + 10 * MS
+    assert b.clock_allows(T0 + 10 * MS)          # its step at 10 ms needs that clock
+    b.update('pressure_node', Progress(T0 + 20 * MS, 0, NO_LEAD))
+    assert b.state_horizon() == T0 + 20 * MS
+
+
+def test_controller_holds_the_clock_at_the_instant_its_answer_is_for():
+    """A 50 Hz controller whose step at t answers for t + 20 ms: /clock may show t + 15 ms while
+    the step at t waits for its estimate, but not t + 20 ms."""
+    t = T0 + 100 * MS
+    b = barrier(elongation_ctrl_node=Progress(t, NO_LEAD, 20 * MS))
+    assert b.state_horizon() == float('inf')
+    assert b.clock_allows(t + 15 * MS)
+    assert not b.clock_allows(t + 20 * MS)
+    assert b.blocking(t, t + 20 * MS) == ['elongation_ctrl_node']
+    b.update('elongation_ctrl_node', Progress(t + 20 * MS, NO_LEAD, 20 * MS))
+    assert b.clock_allows(t + 20 * MS) and not b.clock_allows(t + 40 * MS)
+
+
+def test_sensors_bound_how_far_the_plant_runs_ahead_and_the_strictest_wins():
+    frame = T0 + 40 * MS
+    b = barrier(camera_node=Progress(frame + 1, 40 * MS, NO_LEAD),
+                estimator_node=Progress(T0 + 1, 100 * MS, NO_LEAD),
+                pressure_node=Progress(T0 + 200 * MS, 0, NO_LEAD))
+    assert b.state_horizon() == frame + 1 + 40 * MS
+    assert b.blocking(frame + 41 * MS, T0) == ['camera_node']
+
+
+def test_reports_below_the_start_count_as_the_start_and_never_go_back():
+    b = barrier(camera_node=Progress(0, 40 * MS, NO_LEAD))
+    assert b.state_horizon() == T0 + 40 * MS
+    b.update('camera_node', Progress(T0 + 60 * MS, 40 * MS, NO_LEAD))
+    b.update('camera_node', Progress(0, 40 * MS, NO_LEAD))      # a stale copy of its join
+    assert b.state_horizon() == T0 + 100 * MS
+    # a respawned node joins again: it goes on from the simulator's present
+    b.update('camera_node', Progress(0, 40 * MS, NO_LEAD), T0 + 500 * MS)
+    assert b.state_horizon() == T0 + 540 * MS
+
+
+def test_a_participant_that_left_constrains_nothing():
+    b = barrier(setpoint_sequence=Progress(LEFT_NS, NO_LEAD, 20 * MS),
+                pressure_node=Progress(T0 + 10 * MS, 0, NO_LEAD))
+    assert b.clock_allows(T0 + 10_000 * MS)
+    assert b.blocking(T0 + 20 * MS, T0) == ['pressure_node']
+
+
+def test_parse_report_reads_the_values_and_refuses_a_malformed_one():
+    kv = SimpleNamespace
+    msg = SimpleNamespace(name='/camera_node', values=[
+        kv(key='next_ns', value='12'), kv(key='state_lead_ns', value='40'),
+        kv(key='clock_lead_ns', value='-1'), kv(key='sim_state', value='1')])
+    assert parse_report(msg) == ('camera_node', Progress(12, 40, -1, True))
+    msg.values = msg.values[1:]
+    with pytest.raises(ValueError, match='camera_node.*next_ns'):
+        parse_report(msg)
+
+
+def test_the_start_waits_until_every_writer_matched_every_reader_there_is():
+    b = barrier(camera_node=Progress(0, 40 * MS, NO_LEAD, True,
+                                     (('/camera/image_raw', 1), ('/camera/camera_info', 0))))
+    seen = {'/camera/image_raw': 2, '/camera/camera_info': 0}
+    assert b.unmatched(seen.get) == ['camera_node /camera/image_raw 1/2']
+    seen['/camera/image_raw'] = 1
+    assert b.unmatched(seen.get) == []
