@@ -4,7 +4,8 @@ Every subscription and service of every node of ``inflasense launch sim`` is lis
 rclpy graph API. Commands are taken only on /elongation/setpoint (elongation_ctrl_node),
 /pressure/setpoint (pressure_node) and pressure_node's ~/emergency_stop and ~/reset; the other
 subscriptions are the graph's own data flow and, in lockstep, its sim time (/clock for every
-node but sim_node, the participants' /sim/lockstep reports for sim_node); every node has the
+node but sim_node, the participants' reports for sim_node and the controllers' reports for the
+two loops); every node has the
 standard ROS parameter services, whose parameters are read-only (set_parameters is refused).
 Out-of-range setpoints are refused or clamped: the pressure never exceeds the limit.
 """
@@ -34,7 +35,10 @@ DATA_FLOW = {'sim_node': {'/valves/duty'}, 'camera_node': {'/sim/state'},
              'pressure_node': {'/sim/state'}, 'elongation_ctrl_node': {'/estimate/position'},
              'setpoint_sequence': {'/estimate/position'}}   # waits for the first estimate
 # lockstep (the sim profile's default): the simulated time
-SIM_TIME = {n: {'/clock'} for n in NODES if n != 'sim_node'} | {'sim_node': {'/sim/lockstep'}}
+ANSWERS = '/sim/lockstep/answers'
+SIM_TIME = {n: {'/clock'} for n in NODES if n != 'sim_node'} | {
+    'sim_node': {'/sim/lockstep', ANSWERS}, 'pressure_node': {'/clock', ANSWERS},
+    'elongation_ctrl_node': {'/clock', ANSWERS}}
 PARAM_SERVICES = {'describe_parameters', 'get_parameter_types', 'get_parameters',
                   'list_parameters', 'set_parameters', 'set_parameters_atomically',
                   'get_type_description'}

@@ -248,13 +248,29 @@ def _descendants(pid: int) -> dict[str, int]:
 def lockstep_benchmark(cli: Cli, sim_seconds: float = 20.0, *, model: Path,
                        params: Sequence[str] = (),
                        progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """``inflasense launch sim --duration SIM_SECONDS --record`` in lockstep: the real-time
-    factor sim_node reports, and the estimates per sim second the bag holds."""
+    """``inflasense launch sim --duration SIM_SECONDS`` in lockstep: the real-time factor
+    sim_node reports, and the estimates per sim second a subscriber of this process counts
+    (subscribed before the launch: the simulator starts once every publisher matched it)."""
     import re
+
+    import rclpy
+    from geometry_msgs.msg import PointStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
     say = progress or (lambda s: None)
-    with tempfile.TemporaryDirectory(prefix='inflasense_lockstep_') as tmp:
-        bag = Path(tmp) / 'run'
-        argv = [*cli, 'launch', 'sim', '--duration', f'{sim_seconds:g}', '--record', str(bag),
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node('inflasense_lockstep_bench', context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    stamps: list[int] = []
+    node.create_subscription(PointStamped, '/estimate/position',
+                             lambda data: stamps.append(cdr_header_stamp_ns(data) or 0),
+                             qos('/estimate/position'), raw=True)
+    spin = threading.Thread(target=ex.spin, daemon=True)
+    spin.start()
+    try:
+        argv = [*cli, 'launch', 'sim', '--duration', f'{sim_seconds:g}',
                 '-p', f'estimator_node.model_path:={Path(model).resolve()}']
         for p in params:
             argv += ['-p', p]
@@ -263,17 +279,18 @@ def lockstep_benchmark(cli: Cli, sim_seconds: float = 20.0, *, model: Path,
         r = subprocess.run(argv, env=ros_env(), capture_output=True, text=True,
                            timeout=max(600.0, sim_seconds * 30), preexec_fn=pdeathsig_preexec())
         wall = time.monotonic() - t0
-        m = re.search(r'of sim time in ([\d.]+) s \(real-time factor ([\d.]+)\)', r.stderr)
-        if r.returncode != 0 or m is None:
-            raise BenchError(f'launch sim (lockstep) failed ({r.returncode}): '
-                             f'{r.stderr[-500:]}')
-        with BagReader(bag) as reader:
-            counts = {t: info.count for t, info in reader.topic_info.items()}
-    est = counts.get('/estimate/position', 0)
+    finally:
+        ex.shutdown(timeout_sec=1)
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    m = re.search(r'of sim time in ([\d.]+) s \(real-time factor ([\d.]+)\); waited for (.*)',
+                  r.stderr)
+    if r.returncode != 0 or m is None:
+        raise BenchError(f'launch sim (lockstep) failed ({r.returncode}): {r.stderr[-500:]}')
     return {'sim_seconds': sim_seconds, 'sim_wall_s': float(m.group(1)),
-            'real_time_factor': float(m.group(2)), 'launch_wall_s': round(wall, 1),
-            'estimates': est, 'estimates_per_sim_s': round(est / sim_seconds, 2),
-            'mocap_poses': counts.get('/mocap/pose', 0)}
+            'real_time_factor': float(m.group(2)), 'waited_for': m.group(3).strip(),
+            'launch_wall_s': round(wall, 1), 'estimates': len(stamps),
+            'estimates_per_sim_s': round(len(set(stamps)) / sim_seconds, 2)}
 
 
 def soak_benchmark(cli: Cli, seconds: float = 600.0, profile: str = 'sim', *,

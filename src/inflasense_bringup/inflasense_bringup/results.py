@@ -380,7 +380,10 @@ def control_section(control: dict[str, Any]) -> list[str]:
     return ['## Closed loop', '',
             '`inflasense launch sim --duration 60 --record BAG` on camera feedback (the '
             "`sim` profile's setpoint_sequence: the paper's step series), then "
-            '`inflasense evaluate BAG`. A step counts as settled in its last 40 %.', '',
+            '`inflasense evaluate BAG`. A step counts as settled in its last 40 %. The launch '
+            'runs in lockstep on sim time (60 s of sim time, every 50 Hz frame estimated and '
+            'answered), so these figures do not depend on the machine; its real-time factor is '
+            'in the speed table.', '',
             *_table(['figure', 'this run', 'target', 'met'], rows)]
 
 

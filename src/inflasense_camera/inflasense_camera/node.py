@@ -42,8 +42,8 @@ class CameraNode(Node):
         self.pub_info = self.create_publisher(CameraInfo, '/camera/camera_info',
                                               qos('/camera/camera_info'))
         self._info = fill_camera_info(CameraInfo(), self.calib)
-        # lockstep: the plant may run two frames ahead of the last frame published
-        self.lockstep = LockstepReporter(self, state_lead_s=2.0 / self.cfg.framerate,
+        # lockstep: the plant may run four frames ahead of the last frame published
+        self.lockstep = LockstepReporter(self, state_lead_s=4.0 / self.cfg.framerate,
                                          sim_state=self.cfg.backend == 'sim')
         self.lockstep.join()
         self.rate = RateCounter()

@@ -2,8 +2,9 @@
 
 In lockstep (sim_node's ``lockstep: true``, every other node with ``use_sim_time: true``) the
 simulator advances only as fast as the graph answers, so what happens in simulated time does not
-depend on the machine's speed. Each *participant* node publishes on ``/sim/lockstep``
-(diagnostic_msgs/DiagnosticStatus, ``name`` = the node's name) after every step:
+depend on the machine's speed. Each *participant* node publishes on ``/sim/lockstep`` (one with a
+clock lead, a controller, on ``/sim/lockstep/answers``; diagnostic_msgs/DiagnosticStatus,
+``name`` = the node's name) after its steps:
 
 ``next_ns``
     the sim instant (ns, the clock of ``/clock``) of its next step not yet done; a node driven by
@@ -26,6 +27,16 @@ depend on the machine's speed. Each *participant* node publishes on ``/sim/locks
     publisher has matched every subscriber of its topic the simulator sees, so no first
     message is lost to a reader that the writer has not matched yet (a volatile writer sends a
     reader only what comes after the match).
+answers
+    a controller's report carries its answer, the command that takes effect at ``next_ns``
+    (``pressure_setpoint_pa`` of elongation_ctrl_node, ``elongation_setpoint_m`` of
+    setpoint_sequence; empty: no command), and pressure_node's its duty (``valve_duty``
+    ``inlet,outlet``, in force until ``next_ns``). The consumers take these commands from the
+    reports, so a command and the permission to use it come in one message: messages on
+    different topics are not ordered, not even from one sender. The command topics still carry
+    every command (for recordings and for users); a consumer on sim time ignores there the ones
+    a participant's reports carry too (stamped on sim time) and applies a command stamped on the
+    wall clock (a user's) at its next step.
 ``wants`` / ``subscribed``
     a node that subscribes as publishers appear (the recorder): the topics it is to take and
     those it has subscribed; the simulator starts once it has subscribed every one of them
@@ -41,20 +52,28 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
 #: the topic of the participants' reports
 LOCKSTEP_TOPIC = '/sim/lockstep'
+#: ... of those with a clock lead (controllers): the only ones a :class:`LockstepGate` reads
+ANSWERS_TOPIC = '/sim/lockstep/answers'
 #: sim time 0 in ns since the epoch (2023-11-14T22:13:20Z): the stamps of every lockstep run and
 #: of ``generate`` start here, whole seconds, so that every period of whole ms divides it
 SIM_EPOCH_NS = 1_700_000_000 * 1_000_000_000
 NO_LEAD = -1
 #: ``next_ns`` of a participant that has left the run
 LEFT_NS = 2 ** 62
+#: the commands a report can carry
+ANSWER_KEYS = frozenset({'pressure_setpoint_pa', 'elongation_setpoint_m', 'valve_duty'})
+#: stamps from here to a year later are sim time (the wall clock is years past it)
+_SIM_SPAN_NS = 365 * 86400 * 1_000_000_000
 #: publishers whose matches do not matter for the start (their readers come and go)
-_NOT_WATCHED = frozenset({LOCKSTEP_TOPIC, '/rosout', '/parameter_events', '/diagnostics'})
+_NOT_WATCHED = frozenset({LOCKSTEP_TOPIC, ANSWERS_TOPIC, '/rosout', '/parameter_events',
+                          '/diagnostics'})
 
 
 def sim_time_active(node: Any) -> bool:
@@ -110,7 +129,8 @@ class LockstepReporter:
             from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
             from rclpy.clock import Clock, ClockType
             self._msg_type, self._kv = DiagnosticStatus, KeyValue
-            self._pub = node.create_publisher(DiagnosticStatus, LOCKSTEP_TOPIC, lockstep_qos())
+            topic = ANSWERS_TOPIC if self._clock_lead >= 0 else LOCKSTEP_TOPIC
+            self._pub = node.create_publisher(DiagnosticStatus, topic, lockstep_qos())
             self._repeat = node.create_timer(0.2, self._repeat_until_started,
                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
 
@@ -135,8 +155,9 @@ class LockstepReporter:
         self._joined = True
         self.report(0)
 
-    def report(self, next_ns: int) -> None:
-        """Tell the simulator that the next step of this node is at ``next_ns``."""
+    def report(self, next_ns: int, **answers: str) -> None:
+        """Tell the simulator that the next step of this node is at ``next_ns``; ``answers``
+        are the commands of the step (see the module docstring)."""
         if self._pub is None:
             return
         self.next_ns = int(next_ns)
@@ -152,7 +173,8 @@ class LockstepReporter:
             kv(key='state_lead_ns', value=str(self._state_lead)),
             kv(key='clock_lead_ns', value=str(self._clock_lead)),
             kv(key='sim_state', value=str(self._sim_state)),
-            kv(key='matched', value=self._matched() if starting else ''), *extra])
+            kv(key='matched', value=self._matched() if starting else ''), *extra,
+            *(kv(key=k, value=v) for k, v in answers.items())])
         self._pub.publish(msg)
         self.reports += 1
 
@@ -161,8 +183,14 @@ class LockstepReporter:
         self.report(LEFT_NS)
 
     def done(self, stamp_ns: int) -> None:
-        """A message-driven participant handled the message stamped ``stamp_ns``."""
-        if stamp_ns + 1 > self.next_ns:
+        """A message-driven participant handled the message stamped ``stamp_ns``.
+
+        It reports once it is half its state lead past its last report (every message with no
+        lead): the simulator's bound then trails the truth by at most half the lead, and the
+        reports cost their readers less (mocap handles 200 states a sim second).
+        """
+        step = self._state_lead // 2 if self._state_lead > 0 else 0
+        if stamp_ns + 1 > self.next_ns + step or (self.next_ns == 0 and stamp_ns >= 0):
             self.report(stamp_ns + 1)
 
 
@@ -177,6 +205,7 @@ class Progress:
     matched: tuple[tuple[str, int], ...] = ()
     wants: tuple[str, ...] = ()
     subscribed: tuple[str, ...] = ()
+    answers: tuple[tuple[str, str], ...] = ()
 
 
 def parse_report(msg: Any) -> tuple[str, Progress]:
@@ -194,7 +223,8 @@ def parse_report(msg: Any) -> tuple[str, Progress]:
             return tuple(t for t in values.get(key, '').split(';') if t)
         return str(msg.name).lstrip('/'), Progress(
             int(values['next_ns']), int(values['state_lead_ns']), int(values['clock_lead_ns']),
-            values.get('sim_state', '0') == '1', matched, topics('wants'), topics('subscribed'))
+            values.get('sim_state', '0') == '1', matched, topics('wants'), topics('subscribed'),
+            tuple((k, v) for k, v in values.items() if k in ANSWER_KEYS))
     except (KeyError, ValueError) as exc:
         raise ValueError(f'{LOCKSTEP_TOPIC} report of {msg.name!r} is malformed: {exc}') from None
 
@@ -317,3 +347,66 @@ class StepGrid:
             out.append(self.next_ns)
             self.next_ns += self.period_ns
         return out
+
+
+class LockstepGate:
+    """A participant's own check that the answers meant for an instant have come.
+
+    /clock reaching ``u`` means the simulator had every report that allows it, but not that
+    this node has the answers those reports stand for: they come from other processes, and
+    messages of different senders are not ordered. A node that acts on other participants'
+    answers (pressure_node on elongation_ctrl_node's, which acts on setpoint_sequence's) keeps
+    their reports too and steps at ``u`` only once the same rule holds for what it received:
+    each participant sends its answer before its report, one sender to one reader.
+
+    Args:
+        node: the participant.
+        on_change: called (in the executor) after each report, to run the steps now allowed.
+    """
+
+    def __init__(self, node: Any, on_change: Any = None) -> None:
+        from diagnostic_msgs.msg import DiagnosticStatus
+        self._me = node.get_name()
+        self._others: dict[str, Progress] = {}
+        self._answers: dict[str, deque[tuple[int, str]]] = {}
+        self._on_change = on_change
+        node.create_subscription(DiagnosticStatus, ANSWERS_TOPIC, self._on_report,
+                                 lockstep_qos(depth=1000))
+
+    def _on_report(self, msg: Any) -> None:
+        try:
+            name, progress = parse_report(msg)
+        except ValueError:
+            return
+        if name == self._me or progress.clock_lead_ns < 0:
+            return
+        old = self._others.get(name)
+        if old is None or progress.next_ns > old.next_ns:
+            self._others[name] = progress
+            for key, value in progress.answers:
+                self._answers.setdefault(key, deque()).append((progress.next_ns, value))
+            if self._on_change is not None:
+                self._on_change()
+
+    def allows(self, u_ns: int) -> bool:
+        """Whether every answer meant for instant ``u_ns`` or before has come."""
+        return all(u_ns < max(p.next_ns, SIM_EPOCH_NS) + p.clock_lead_ns
+                   for p in self._others.values())
+
+    def supplies(self, key: str) -> bool:
+        """Whether a participant's reports carry commands ``key``."""
+        return key in self._answers
+
+    def take(self, key: str, u_ns: int) -> list[tuple[int, str]]:
+        """The commands ``key`` that take effect at ``u_ns`` or before, oldest first:
+        (instant, value); each is handed out once."""
+        q = self._answers.get(key)
+        out = []
+        while q and q[0][0] <= u_ns:
+            out.append(q.popleft())
+        return out
+
+
+def on_sim_time(stamp_ns: int) -> bool:
+    """Whether a stamp is on sim time (the lockstep's scale), not on the wall clock."""
+    return SIM_EPOCH_NS <= stamp_ns < SIM_EPOCH_NS + _SIM_SPAN_NS

@@ -8,10 +8,11 @@ setpoint has arrived; when the feedback is stale it vents (atmospheric setpoint)
 last pressure (``stale_action``).
 
 With ``use_sim_time`` (a lockstep simulation) the loop runs on /clock: its step at instant t waits
-for the feedback stamped t (the estimate of the frame it belongs to), takes the feedback and the
-elongation setpoints by stamp, and publishes its answer stamped t + 1 / rate_hz, the instant
-pressure_node applies it. Each step reports on /sim/lockstep, so /clock does not reach that
-instant before the answer went out.
+for the feedback stamped t (the estimate of the frame it belongs to) and for setpoint_sequence's
+report that the setpoints for t are out, takes the feedback and the elongation setpoints by
+stamp, and publishes its answer stamped t + 1 / rate_hz, the instant pressure_node applies it.
+Each step reports on /sim/lockstep, so /clock does not reach that instant before the answer went
+out.
 """
 from __future__ import annotations
 
@@ -24,12 +25,22 @@ from rclpy.node import Node
 
 from inflasense_common.contract import P_ATM_PA, qos
 from inflasense_common.diagnostics import OK, WARN, Diagnostics, RateCounter
-from inflasense_common.lockstep import LockstepReporter, StepClock, StepGrid
+from inflasense_common.lockstep import (
+    LockstepGate,
+    LockstepReporter,
+    StepClock,
+    StepGrid,
+    on_sim_time,
+)
 from inflasense_common.node_main import run_node
 from inflasense_common.params import check, declare_config
 from inflasense_common.stamps import fill_stamp, to_ns
 
 from .controller import ElongationController, ElongationParams
+
+#: the command in this loop's lockstep reports (absolute Pa), and in the sequence's (m)
+ANSWER_KEY = 'pressure_setpoint_pa'
+SETPOINT_KEY = 'elongation_setpoint_m'
 
 FEEDBACK_TOPICS = {
     'camera': ('/estimate/position', 'geometry_msgs.msg:PointStamped'),
@@ -166,6 +177,7 @@ class ElongationNode(Node):
         self.create_timer(1.0 / self.cfg.rate_hz, self._tick)
         self.lockstep = LockstepReporter(self, clock_lead_s=1.0 / self.cfg.rate_hz)
         if self.clock.sim:
+            self._gate = LockstepGate(self, on_change=self._run_ready)
             self.create_timer(0.1, self._check_wait, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.lockstep.join()
         self.get_logger().info(f'elongation loop at {self.cfg.rate_hz:g} Hz on {topic} '
@@ -187,9 +199,13 @@ class ElongationNode(Node):
     def _on_setpoint(self, msg: Any) -> None:
         if self.clock.sim:
             stamp = to_ns(msg.header.stamp)
-            if stamp <= self._last_step_ns:
+            if on_sim_time(stamp) and self._gate.supplies(SETPOINT_KEY):
+                return       # a participant's: its reports carry it (see _run_ready)
+            if not on_sim_time(stamp):
+                stamp = self.clock.now_ns()    # a user's, on the wall clock: at the next step
+            elif stamp <= self._last_step_ns:
                 self.late_inputs += 1
-            self._setpoints.append((stamp, float(msg.point.z)))
+            self._queue_setpoint(stamp, float(msg.point.z))
             return
         self._take_setpoint(float(msg.point.z))
 
@@ -209,30 +225,43 @@ class ElongationNode(Node):
 
     def _run_ready(self, force: bool = False) -> None:
         """Sim time: run the pending steps whose feedback has come (all of them with force)."""
-        while self._pending and (force or self._fb_newest >= self._pending[0][0]):
+        while self._pending and (force or (self._fb_newest >= self._pending[0][0]
+                                           and self._gate.allows(self._pending[0][0]))):
             t_ns, _ = self._pending.popleft()
             self._last_step_ns = t_ns
+            for stamp, value in self._gate.take(SETPOINT_KEY, t_ns):
+                if value:
+                    self._queue_setpoint(stamp, float(value))
             while self._setpoints and self._setpoints[0][0] <= t_ns:
                 self._take_setpoint(self._setpoints.popleft()[1])
             while self._feedback and self._feedback[0][0] <= t_ns:
                 stamp, z = self._feedback.popleft()
                 if self.ctrl.feedback(self.clock.stamp_s(stamp), z):
                     self._fb_rate.tick()
-            self._step(self.clock.stamp_s(t_ns), t_ns + self._period_ns)
-            self.lockstep.report(t_ns + self._period_ns)
+            p = self._step(self.clock.stamp_s(t_ns), t_ns + self._period_ns)
+            self.lockstep.report(t_ns + self._period_ns, **{
+                ANSWER_KEY: '' if p is None else repr(P_ATM_PA + p)})
             force = False
 
     def _check_wait(self) -> None:
         if self._pending and time.monotonic() > self._pending[0][1]:
             self.lockstep_timeouts += 1
             self.get_logger().warning(
-                f'no {self.cfg.feedback} feedback for sim time {self._pending[0][0] * 1e-9:.3f}'
-                f' s after {self.cfg.lockstep_wait_s:g} s: stepping without it',
+                f'no {self.cfg.feedback} feedback or setpoints for sim time '
+                f'{self.clock.stamp_s(self._pending[0][0]):.3f} s after '
+                f'{self.cfg.lockstep_wait_s:g} s: stepping without them',
                 throttle_duration_sec=5.0)
             self._run_ready(force=True)
 
-    def _step(self, t: float, effective_ns: int | None) -> None:
-        """One control step at ``t``; the answer is stamped ``effective_ns`` (now if None)."""
+    def _queue_setpoint(self, stamp: int, z: float) -> None:
+        """Sim time: keep a setpoint for the step of its instant (the queue stays in order)."""
+        self._setpoints.append((stamp, z))
+        if len(self._setpoints) > 1 and self._setpoints[-2][0] > stamp:
+            self._setpoints = deque(sorted(self._setpoints, key=lambda e: e[0]))
+
+    def _step(self, t: float, effective_ns: int | None) -> float | None:
+        """One control step at ``t``; the answer (gauge Pa, None: none) is stamped
+        ``effective_ns`` (now if None)."""
         was_stale = self.ctrl.stale
         p = self.ctrl.update(t)
         if self.ctrl.stale != was_stale:
@@ -244,7 +273,7 @@ class ElongationNode(Node):
             else:
                 self.get_logger().info(f'{self.cfg.feedback} feedback back')
         if p is None:
-            return
+            return None
         m = self._FluidPressure(fluid_pressure=P_ATM_PA + p, variance=0.0)
         if effective_ns is None:
             m.header.stamp = self.get_clock().now().to_msg()
@@ -253,6 +282,7 @@ class ElongationNode(Node):
         m.header.frame_id = 'inflasense_base'
         self._pub.publish(m)
         self._rate.tick()
+        return p
 
     def _status(self) -> tuple[int, str, dict[str, Any]]:
         c = self.ctrl

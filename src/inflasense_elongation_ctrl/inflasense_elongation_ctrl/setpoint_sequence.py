@@ -277,16 +277,21 @@ def _make_node(**kwargs: Any) -> Any:
                         else self.clock.stamp_s(self._first_feedback_ns))
                 self._t0 = base + self.cfg.start_delay_s
             done = False
+            z = ''
             if self._t0 is not None:
                 t_ahead = self.clock.stamp_s(ahead_ns)
                 if t_ahead - self._t0 >= 0:
                     done = self._emit(t_ahead - self._t0, t_ahead, ahead_ns)
+                    cur = setpoint_at(self.seq, t_ahead - self._t0, self.cfg.loop,
+                                      self.cfg.hold_s)
+                    z = '' if cur is None else repr(cur[1])
             if done:
                 self.lockstep.leave()
                 self._done = True
                 rclpy.try_shutdown()
                 return
-            self.lockstep.report(ahead_ns)
+            # the setpoint in force then, in the report too: the controller takes it from there
+            self.lockstep.report(ahead_ns, elongation_setpoint_m=z)
 
         def _emit(self, t: float, now: float, stamp_ns: int | None) -> bool:
             """Publish the step in force at ``t`` s of the series if it changed or is due again;

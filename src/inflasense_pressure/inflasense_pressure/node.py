@@ -7,13 +7,15 @@ On SIGINT/SIGTERM it calls ``backend.safe_state()`` at once (``on_stop_signal``)
 a final safe duty [0, 1] (acknowledged) before the ROS context goes down.
 
 With ``use_sim_time`` the loop runs on /clock and is a lockstep participant: a setpoint takes
-effect at its stamp (the instant elongation_ctrl_node meant it for), not when it arrives, and each
-step reports on /sim/lockstep once its duty is out, so the plant never integrates past an instant
-whose duty is undecided.
+effect at its stamp (the instant elongation_ctrl_node meant it for), not when it arrives; a step
+runs once the controller's report says its answer for that instant is out (``LockstepGate``);
+and each step reports on /sim/lockstep once its duty is out, so the plant never integrates past
+an instant whose duty is undecided.
 """
 from __future__ import annotations
 
 import threading
+import time
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
@@ -24,7 +26,13 @@ from rclpy.node import Node
 from inflasense_common.backend import create_backend
 from inflasense_common.contract import P_ATM_PA, qos
 from inflasense_common.diagnostics import ERROR, OK, WARN, Diagnostics, RateCounter
-from inflasense_common.lockstep import LockstepReporter, StepClock, StepGrid
+from inflasense_common.lockstep import (
+    LockstepGate,
+    LockstepReporter,
+    StepClock,
+    StepGrid,
+    on_sim_time,
+)
 from inflasense_common.node_main import run_node
 from inflasense_common.params import check, declare_config
 from inflasense_common.stamps import fill_stamp, to_ns
@@ -32,6 +40,8 @@ from inflasense_common.stamps import fill_stamp, to_ns
 from .backends import BACKENDS
 from .controller import SAFE_DUTY, Mode, PressureLoop, PressureLoopParams
 
+#: the command in elongation_ctrl_node's lockstep reports (absolute Pa)
+SETPOINT_KEY = 'pressure_setpoint_pa'
 SAFE_ACK_TIMEOUT_S = 1.0   # assumed: the launcher's grace before SIGTERM is 5 s
 
 
@@ -85,6 +95,9 @@ class PressureConfig:
     valve_duty_offset: float = field(default=0.02, metadata={
         'description': 'duty lost per pulse to the switching delays (open minus close delay '
                        'over the period); added to every pulse'})
+    lockstep_wait_s: float = field(default=5.0, metadata={
+        'description': 'sim time: a step waits this long (s, wall) for the controller\'s answer '
+                       'for its instant, then runs without it (counted in /diagnostics)'})
     sensor_noise_pa: float = field(default=1.0, metadata={
         'description': 'sim backend: pressure sensor noise (Pa rms)'})
     sensor_quantum_pa: float = field(default=0.1, metadata={
@@ -127,6 +140,7 @@ class PressureConfig:
         check(self.stale_action in ('vent', 'hold'), 'stale_action', 'vent or hold',
               self.stale_action)
         check(self.pwm_period_s > 0, 'pwm_period_s', '> 0', self.pwm_period_s)
+        check(self.lockstep_wait_s > 0, 'lockstep_wait_s', '> 0', self.lockstep_wait_s)
         check(0 <= self.duty_quantum < 1, 'duty_quantum', 'in [0, 1)', self.duty_quantum)
         check(0 <= self.valve_duty_offset <= self.valve_min_duty < 1, 'valve_min_duty',
               'in [valve_duty_offset, 1)', self.valve_min_duty)
@@ -158,6 +172,8 @@ class PressureNode(Node):
         self._period_ns = int(round(1e9 / self.cfg.rate_hz))
         self._queued: deque[tuple[int, float]] = deque()   # sim time: setpoints by stamp
         self._grid = StepGrid(self._period_ns)              # sim time: the step instants
+        self._pending: deque[tuple[int, float]] = deque()   # sim time: (step, wall deadline)
+        self.lockstep_timeouts = 0
         self.backend = create_backend(
             self, BACKENDS, self.cfg,
             on_bad_state=lambda r: self.get_logger().error(r, throttle_duration_sec=2.0))
@@ -184,6 +200,15 @@ class PressureNode(Node):
         self._timer = self.create_timer(1.0 / self.cfg.rate_hz, self._tick)
         self.lockstep = LockstepReporter(self, state_lead_s=0.0,
                                          sim_state=self.cfg.backend == 'sim')
+        if self.lockstep.active:
+            from rclpy.clock import Clock, ClockType
+            self._gate = LockstepGate(self, on_change=self._run_ready)
+            # a simulated sensor reads the plant's state of the step's instant: the step waits
+            # for it (a real one reads now, and has no such method)
+            self._has_state = getattr(self.backend, 'ready', lambda at_ns: True)
+            if hasattr(self.backend, 'on_state'):
+                self.backend.on_state(self._run_ready)
+            self.create_timer(0.1, self._check_wait, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.lockstep.join()
         self.get_logger().info(
             f'pressure loop at {self.cfg.rate_hz:g} Hz, backend {self.cfg.backend}, '
@@ -192,7 +217,12 @@ class PressureNode(Node):
     # --- callbacks: message -> plain values -> library -> message -------------------------
     def _on_setpoint(self, msg: Any) -> None:
         if self.clock.sim:
-            self._queued.append((to_ns(msg.header.stamp), msg.fluid_pressure - P_ATM_PA))
+            stamp = to_ns(msg.header.stamp)
+            if on_sim_time(stamp) and self._gate.supplies(SETPOINT_KEY):
+                return       # a participant's: its reports carry it (see _run_ready)
+            if not on_sim_time(stamp):
+                stamp = self.clock.now_ns()    # a user's, on the wall clock: at the next step
+            self._queue(stamp, msg.fluid_pressure - P_ATM_PA)
             return
         self._take_setpoint(self.clock.now_s(), msg.fluid_pressure - P_ATM_PA)
 
@@ -209,22 +239,49 @@ class PressureNode(Node):
         if not self.clock.sim:
             self._step(self.clock.now_s(), None)
             return
-        for t_ns in self._grid.due(self.clock.now_ns()):
+        deadline = time.monotonic() + self.cfg.lockstep_wait_s
+        self._pending.extend((t, deadline) for t in self._grid.due(self.clock.now_ns()))
+        self._run_ready()
+
+    def _run_ready(self, force: bool = False) -> None:
+        """Sim time: the pending steps whose setpoints have come (the gate), in order."""
+        while self._pending and (force or (self._gate.allows(self._pending[0][0])
+                                           and self._has_state(self._pending[0][0]))):
+            t_ns, _ = self._pending.popleft()
+            force = False
+            for stamp, value in self._gate.take(SETPOINT_KEY, t_ns):
+                if value:
+                    self._queue(stamp, float(value) - P_ATM_PA)
             while self._queued and self._queued[0][0] <= t_ns:
                 stamp, p = self._queued.popleft()
                 self._take_setpoint(self.clock.stamp_s(stamp), p)
-            self._step(self.clock.stamp_s(t_ns), t_ns)
-            self.lockstep.report(t_ns + self._period_ns)
+            inlet, outlet = self._step(self.clock.stamp_s(t_ns), t_ns)
+            self.lockstep.report(t_ns + self._period_ns, valve_duty=f'{inlet!r},{outlet!r}')
 
-    def _step(self, t: float, t_ns: int | None) -> None:
-        """One step of the loop at ``t`` (sim time: at the instant ``t_ns``)."""
+    def _queue(self, stamp: int, p_gauge_pa: float) -> None:
+        """Sim time: keep a setpoint for the step of its instant (the queue stays in order)."""
+        self._queued.append((stamp, p_gauge_pa))
+        if len(self._queued) > 1 and self._queued[-2][0] > stamp:
+            self._queued = deque(sorted(self._queued, key=lambda e: e[0]))
+
+    def _check_wait(self) -> None:
+        if self._pending and time.monotonic() > self._pending[0][1]:
+            self.lockstep_timeouts += 1
+            self.get_logger().warning(
+                f'no answer of the controller for sim time '
+                f'{self.clock.stamp_s(self._pending[0][0]):.3f} s after '
+                f'{self.cfg.lockstep_wait_s:g} s: stepping without it', throttle_duration_sec=5.0)
+            self._run_ready(force=True)
+
+    def _step(self, t: float, t_ns: int | None) -> tuple[float, float]:
+        """One step of the loop at ``t`` (sim time: at the instant ``t_ns``): the duty."""
         p_abs = (self.backend.read_pressure_pa() if t_ns is None
                  else self.backend.read_pressure_pa(at_ns=t_ns))
         self.loop.measure(t, None if p_abs is None else p_abs - P_ATM_PA)
         out = self.loop.update(t)
         with self._valve_lock:
             if self._stopping:   # a stop signal made the valves safe: they stay so
-                return
+                return SAFE_DUTY
             if out.mode != Mode.RUN and (out.inlet, out.outlet) == SAFE_DUTY:
                 self.backend.safe_state()
             else:
@@ -247,6 +304,7 @@ class PressureNode(Node):
                 self.get_logger().warning(text)
             self._last_mode = out.mode
         self._rate.tick()
+        return float(out.inlet), float(out.outlet)
 
     def _publish_duty(self, inlet: float, outlet: float) -> None:
         self._duty_msg.data = [float(inlet), float(outlet)]
@@ -276,6 +334,8 @@ class PressureNode(Node):
             'rate_hz': f'{self._rate.rate_hz():.1f}', 'mode': mode.value,
             'setpoint_gauge_pa': self.loop.setpoint_pa, 'measured_gauge_pa': self.loop.measured_pa,
             'max_measured_gauge_pa': self.loop.max_measured_pa, 'refused': self._refused}
+        if self.lockstep.active:
+            vals['lockstep_timeouts'] = self.lockstep_timeouts
         vals.update(self.backend.status())
         return level, mode.value, vals
 

@@ -26,6 +26,17 @@ class StateFeed:
         self._seq = 0
         # the last few states, for a reader that must see every one (mocap at the sim's rate)
         self._hist: deque[tuple[int, SimState]] = deque(maxlen=history)
+        self._listeners: list[Callable[[], None]] = []
+
+    def add_listener(self, fn: Callable[[], None]) -> None:
+        """Call ``fn()`` after each :meth:`put_many` (in the putting thread, the executor's)."""
+        self._listeners.append(fn)
+
+    @property
+    def newest_ns(self) -> int | None:
+        """Stamp of the newest state, None before the first."""
+        with self._cond:
+            return None if self._state is None else self._state.t_ns
 
     def put(self, state: SimState) -> None:
         self.put_many((state,))
@@ -40,6 +51,8 @@ class StateFeed:
                 self._hist.append((self._seq, state))
             self._state = states[-1]
             self._cond.notify_all()
+        for fn in self._listeners:
+            fn()
 
     def wait_next(self, after_seq: int, timeout_s: float) -> tuple[int, SimState | None]:
         """Block until a state newer than ``after_seq`` arrives (or timeout): (seq, state)."""

@@ -6,7 +6,8 @@ default): /sim/state (Float64MultiArray, layout label ``STATE_LABEL``, consecuti
 message, for the sim backends of camera_node, tof_node, mocap_node and pressure_node), /sim/pose
 (PoseStamped of the point of interest in inflasense_base), /sim/pressure (FluidPressure, absolute
 Pa) and /clock (rosgraph_msgs/Clock, every tick). In the ``control`` scenario it applies
-/valves/duty (Float32MultiArray [inlet, outlet]).
+/valves/duty (Float32MultiArray [inlet, outlet]), in lockstep the duty pressure_node's reports
+carry.
 
 ``lockstep: true`` (what the sim profiles of ``inflasense launch`` set): sim time starts at
 ``SIM_EPOCH_NS`` and the plant advances only as far as the participants of
@@ -37,6 +38,7 @@ from std_msgs.msg import Float32MultiArray, Float64MultiArray, MultiArrayDimensi
 from inflasense_common.contract import FRAME_BASE, P_ATM_PA, qos
 from inflasense_common.diagnostics import OK, WARN, Diagnostics, RateCounter
 from inflasense_common.lockstep import (
+    ANSWERS_TOPIC,
     LOCKSTEP_TOPIC,
     SIM_EPOCH_NS,
     LockstepBarrier,
@@ -162,6 +164,7 @@ class SimNode(Node):
         self._bad_duty = 0
         self._wall0 = time.monotonic()
         self._clock_ns = -1                    # last /clock published
+        self._duty_from_reports = False        # lockstep: the duty comes with pressure's reports
         self._thread: threading.Thread | None = None
         self._running = True
         if self.cfg.lockstep:
@@ -176,8 +179,9 @@ class SimNode(Node):
             self._waits: dict[str, float] = {}
             self._graph_seen: tuple[int, int] = (-1, -1)
             self._graph_since = time.monotonic()
-            self.create_subscription(type(self)._report_type(), LOCKSTEP_TOPIC,
-                                     self._on_report, lockstep_qos(depth=1000))
+            for topic in (LOCKSTEP_TOPIC, ANSWERS_TOPIC):
+                self.create_subscription(type(self)._report_type(), topic, self._on_report,
+                                         lockstep_qos(depth=1000))
             self._thread = threading.Thread(target=self._lockstep_loop, name='sim_lockstep',
                                             daemon=True)
             self._thread.start()
@@ -204,6 +208,8 @@ class SimNode(Node):
                                       'finite duties)', throttle_duration_sec=2.0)
             return
         self._duty_msgs += 1
+        if self._duty_from_reports:
+            return       # lockstep: pressure_node's reports carry its duty (_on_report)
         with self._lock:
             self.sim.set_duty(d[0], d[1])
 
@@ -253,9 +259,25 @@ class SimNode(Node):
         except ValueError as exc:
             self.get_logger().warning(str(exc), throttle_duration_sec=2.0)
             return
+        duty = None
+        text = dict(progress.answers).get('valve_duty')
+        if text:
+            try:
+                duty = tuple(float(v) for v in text.split(','))
+            except ValueError:
+                duty = ()
+            if len(duty) != 2 or not all(map(math.isfinite, duty)):
+                self.get_logger().warning(f'{name}: duty {text!r} ignored (expected '
+                                          '"inlet,outlet")', throttle_duration_sec=2.0)
+                duty = None
         with self._lock:
             now = self._t0_ns + self.sim.t_ns if self._started_wall is not None else None
             self.barrier.update(name, progress, now)
+            if duty is not None and name in self.barrier.expected:
+                # the duty in force until its next step, with the permission to go on: one
+                # message, so the plant never integrates an instant with the duty before
+                self.sim.set_duty(*duty)
+                self._duty_from_reports = True
         self._last_report = time.monotonic()
         self._wake.set()
 
@@ -386,7 +408,9 @@ class SimNode(Node):
         rtf = sim_s / wall if wall > 0 else math.inf
         self._finished = (f'{sim_s:.3f} s of sim time in {wall:.1f} s '
                           f'(real-time factor {rtf:.2f})')
-        self.get_logger().info(f'lockstep: done, {self._finished}')
+        waits = sorted(self._waits.items(), key=lambda kv: -kv[1])
+        self.get_logger().info(f'lockstep: done, {self._finished}; waited for ' + (
+            ', '.join(f'{n} {w:.1f} s' for n, w in waits[:4]) or 'nobody'))
         self._running = False
         import rclpy
         rclpy.try_shutdown(context=self.context)

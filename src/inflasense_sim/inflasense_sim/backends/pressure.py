@@ -64,6 +64,16 @@ class SimPressure(FedBySimState):
     def open(self) -> None:
         self._t_new = time.monotonic()
 
+    def ready(self, at_ns: int) -> bool:
+        """Sim time: whether the plant's state of instant ``at_ns`` has come (a reading then
+        waits for it: /sim/state and /clock are not ordered)."""
+        newest = self._feed.newest_ns
+        return newest is not None and newest >= at_ns
+
+    def on_state(self, fn: Any) -> None:
+        """Call ``fn()`` whenever new states come."""
+        self._feed.add_listener(fn)
+
     def _take_new(self) -> None:
         """Move every state the feed got since the last reading into the sample window (the
         sensor sees the plant continuously)."""
