@@ -7,6 +7,7 @@ to it is stamped one control period later.
 """
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
@@ -52,6 +53,10 @@ def stamps(msgs: list[tuple[int, str, bytes]]) -> list[int]:
     return [to_ns(deserialize(data, msgtype).header.stamp) for _, msgtype, data in msgs]
 
 
+#: where two_runs recorded (its value stays the messages)
+_BAGS: dict[str, Path] = {}
+
+
 @pytest.fixture(scope='module')
 def two_runs(model_path, tmp_path_factory):
     tmp = tmp_path_factory.mktemp('lockstep')
@@ -63,6 +68,7 @@ def two_runs(model_path, tmp_path_factory):
         for h in hogs:
             h.kill()
             h.wait()
+    _BAGS['quiet'] = tmp / 'quiet'
     return (quiet, messages(tmp / 'quiet')), (loaded, messages(tmp / 'loaded'))
 
 
@@ -114,6 +120,20 @@ def test_realtime_runs_on_the_wall_clock(model_path, tmp_path):
     est = stamps(msgs['/estimate/position'])
     assert len(est) > 10
     assert all(t0 < t < time.time_ns() for t in est)     # capture times on the wall clock
+    # evaluate takes a recording of either kind
+    r = run_cli('evaluate', str(tmp_path / 'rt'), '--json', str(tmp_path / 'rt.json'))
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / 'rt.json').read_text())['estimated'] == len(est)
+
+
+def test_evaluate_takes_a_lockstep_recording(two_runs, tmp_path):
+    (_, msgs), _ = two_runs
+    bag = _BAGS['quiet']
+    r = run_cli('evaluate', str(bag), '--json', str(tmp_path / 'q.json'))
+    assert r.returncode == 0, r.stderr
+    out = json.loads((tmp_path / 'q.json').read_text())
+    assert out['estimated'] == len(msgs['/estimate/position'])
+    assert 'control' in out
 
 
 def test_the_simulator_names_the_participant_it_waits_for(procs):

@@ -101,3 +101,45 @@ def test_the_start_waits_until_every_writer_matched_every_reader_there_is():
     assert b.unmatched(seen.get) == ['camera_node /camera/image_raw 1/2']
     seen['/camera/image_raw'] = 1
     assert b.unmatched(seen.get) == []
+
+
+class _FakeNode:
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.callbacks = []
+
+    def get_name(self) -> str:
+        return self.name
+
+    def create_subscription(self, _type, _topic, callback, _qos):
+        self.callbacks.append(callback)
+
+
+def _report(name: str, next_ns: int, clock_lead_ns: int, **answers: str):
+    kv = SimpleNamespace
+    return SimpleNamespace(name=name, values=[
+        kv(key='next_ns', value=str(next_ns)), kv(key='state_lead_ns', value='-1'),
+        kv(key='clock_lead_ns', value=str(clock_lead_ns)),
+        *(kv(key=k, value=v) for k, v in answers.items())])
+
+
+def test_a_gate_steps_once_the_commands_meant_for_the_instant_came_with_their_report():
+    from inflasense_common.lockstep import SIM_EPOCH_NS, LockstepGate, on_sim_time
+    node = _FakeNode('pressure_node')
+    changes = []
+    gate = LockstepGate(node, on_change=lambda: changes.append(1))
+    (on_report,) = node.callbacks
+    t = SIM_EPOCH_NS + 1000 * MS
+    # the controller's step at t - 20 ms is done: its answer takes effect at t
+    on_report(_report('elongation_ctrl_node', t, 20 * MS, pressure_setpoint_pa='101500.0'))
+    assert changes == [1] and gate.supplies('pressure_setpoint_pa')
+    assert gate.allows(t + 10 * MS) and not gate.allows(t + 20 * MS)
+    assert gate.take('pressure_setpoint_pa', t - 1) == []
+    assert gate.take('pressure_setpoint_pa', t) == [(t, '101500.0')]
+    assert gate.take('pressure_setpoint_pa', t) == []          # handed out once
+    on_report(_report('elongation_ctrl_node', t, 20 * MS, pressure_setpoint_pa='0'))
+    assert changes == [1]                                       # a repeat changes nothing
+    on_report(_report('pressure_node', 0, 0))                   # its own: not a constraint
+    on_report(_report('camera_node', 0, -1))                    # no clock lead: ignored
+    assert gate.allows(t + 10 * MS)
+    assert on_sim_time(t) and not on_sim_time(1_797_000_000 * 10 ** 9) and not on_sim_time(0)
