@@ -181,3 +181,13 @@ def test_play_clock_drives_a_sim_time_node_in_the_bag_time(procs, probe, tmp_pat
     wait_until(lambda: probe.count('/pressure/setpoint') > 20, 10, 'answers of the loop')
     answers = [to_ns(m.header.stamp) for m in probe.messages('/pressure/setpoint')]
     assert all(t0 < t <= t0 + 2100 * MS and (t - t0) % (20 * MS) == 0 for t in answers)
+
+
+def test_a_participant_that_ends_does_not_hold_the_others(model_path, tmp_path):
+    """setpoint_sequence ends with its series (exit_when_done): its last report releases the
+    controllers that waited for its answers, and the run goes on to its end."""
+    out = launch(tmp_path / 'seq', model_path, '-p', 'setpoint_sequence.hold_s:=0.4',
+                 '-p', 'setpoint_sequence.start_delay_s:=0.2', duration_s=4.5)
+    assert 'sequence done' in out
+    assert 'stepping without' not in out and 'no progress' not in out, out[-3000:]
+    assert len(messages(tmp_path / 'seq')['/estimate/position']) == int(4.5 * 50) + 1

@@ -178,9 +178,15 @@ class LockstepReporter:
         self._pub.publish(msg)
         self.reports += 1
 
-    def leave(self) -> None:
-        """The last report of a node that stops taking part (it constrains nothing more)."""
+    def leave(self, timeout_s: float = 2.0) -> None:
+        """The last report of a node that stops taking part (it constrains nothing more),
+        acknowledged by its readers (bounded) before the node may go: a reliable sample still
+        unacknowledged when its writer is destroyed is lost, and whoever waits for this node
+        would wait for good."""
         self.report(LEFT_NS)
+        if self._pub is not None:
+            from rclpy.duration import Duration
+            self._pub.wait_for_all_acked(Duration(seconds=timeout_s))
 
     def done(self, stamp_ns: int) -> None:
         """A message-driven participant handled the message stamped ``stamp_ns``.
