@@ -70,6 +70,7 @@ class SimCamera(FedBySimState):
         self._cond = threading.Condition()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._pool: Any = None
         self.rendered = 0
         self.drops = 0          # frames overwritten before anyone read them
         self.late = 0           # periods the render thread missed (rendering too slow)
@@ -115,7 +116,8 @@ class SimCamera(FedBySimState):
         render time; frames still come out in stamp order.
         """
         from concurrent.futures import ThreadPoolExecutor
-        pool = ThreadPoolExecutor(self.threads, thread_name_prefix='sim_camera_render')
+        pool = self._pool = ThreadPoolExecutor(self.threads,
+                                               thread_name_prefix='sim_camera_render')
         seq = 0
         next_t = time.monotonic()
         try:
@@ -147,7 +149,8 @@ class SimCamera(FedBySimState):
     def _run_lockstep(self) -> None:
         """Every state at or after the next frame instant, rendered in turn (no frame clock)."""
         from concurrent.futures import ThreadPoolExecutor
-        pool = ThreadPoolExecutor(self.threads, thread_name_prefix='sim_camera_render')
+        pool = self._pool = ThreadPoolExecutor(self.threads,
+                                               thread_name_prefix='sim_camera_render')
         seq = 0
         next_due: int | None = None
         try:
@@ -214,9 +217,15 @@ class SimCamera(FedBySimState):
 
     def close(self) -> None:
         self._stop.set()
+        with self._cond:
+            self._cond.notify_all()         # a lockstep render waiting for room
         if self._thread is not None:
             self._thread.join(2.0)
             self._thread = None
+        if self._pool is not None:
+            # the clock thread shuts its pool down on its way out; should it still be blocked,
+            # this does, or the interpreter would wait at exit for the idle workers for good
+            self._pool.shutdown(wait=False, cancel_futures=True)
 
     def status(self) -> dict[str, object]:
         ms = 1e3 * self._render_s / self.rendered if self.rendered else 0.0
