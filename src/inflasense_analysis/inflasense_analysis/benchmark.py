@@ -249,8 +249,8 @@ def lockstep_benchmark(cli: Cli, sim_seconds: float = 20.0, *, model: Path,
                        params: Sequence[str] = (),
                        progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """``inflasense launch sim --duration SIM_SECONDS`` in lockstep: the real-time factor
-    sim_node reports, and the estimates per sim second a subscriber of this process counts
-    (subscribed before the launch: the simulator starts once every publisher matched it)."""
+    sim_node reports, and the estimates per sim second a subscriber of this process receives
+    (camera at 50 Hz: every 20 ms frame has one)."""
     import re
 
     import rclpy
@@ -287,10 +287,16 @@ def lockstep_benchmark(cli: Cli, sim_seconds: float = 20.0, *, model: Path,
                   r.stderr)
     if r.returncode != 0 or m is None:
         raise BenchError(f'launch sim (lockstep) failed ({r.returncode}): {r.stderr[-500:]}')
+    got = sorted(set(stamps))
+    span_s = (got[-1] - got[0]) * 1e-9 if len(got) > 1 else 0.0
+    # this subscriber takes no part in the lockstep: it may miss the first estimates, so the
+    # rate is over the stamps it got, and the gaps in them are counted
+    frames = int(round(span_s * 50)) + 1 if got else 0
     return {'sim_seconds': sim_seconds, 'sim_wall_s': float(m.group(1)),
             'real_time_factor': float(m.group(2)), 'waited_for': m.group(3).strip(),
-            'launch_wall_s': round(wall, 1), 'estimates': len(stamps),
-            'estimates_per_sim_s': round(len(set(stamps)) / sim_seconds, 2)}
+            'launch_wall_s': round(wall, 1), 'estimates': len(got),
+            'estimates_per_sim_s': round((len(got) - 1) / span_s, 2) if span_s else 0.0,
+            'estimates_missing_in_span': max(frames - len(got), 0)}
 
 
 def soak_benchmark(cli: Cli, seconds: float = 600.0, profile: str = 'sim', *,
