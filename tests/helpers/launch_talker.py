@@ -4,7 +4,7 @@ Built like the real nodes (a frozen config dataclass read with ``declare_config`
 so that the launcher's graph test exercises the same path: ``--ros-args -r __node:=NAME
 --params-file FILE``. It prints ``talker NAME up on TOPIC (pid N)`` on stdout and logs one line on
 stderr; with ``crash_after_s`` > 0 a timer raises after that long, so the process exits with an
-error (a crashing node).
+error (a crashing node); with ``hang_in_teardown`` its ``destroy_node`` never returns.
 """
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import faulthandler
 import os
 import signal
 import sys
+import threading
 from dataclasses import dataclass, field
 
 from inflasense_common.diagnostics import OK, Diagnostics
@@ -25,6 +26,8 @@ class TalkerConfig:
     rate_hz: float = field(default=20.0, metadata={'description': 'publish rate (Hz)'})
     crash_after_s: float = field(default=0.0, metadata={
         'description': 'raise in a timer after this long (s); 0: never'})
+    hang_in_teardown: bool = field(default=False, metadata={
+        'description': 'destroy_node blocks for good, as a middleware that hangs in teardown'})
 
     def validate(self) -> None:
         check(self.rate_hz > 0, 'rate_hz', '> 0', self.rate_hz)
@@ -58,6 +61,12 @@ def make_node(**kwargs):
 
         def _crash(self) -> None:
             raise RuntimeError(f'{self.get_name()} crashes on purpose')
+
+        def destroy_node(self) -> None:
+            if self.cfg.hang_in_teardown:
+                print(f'talker {self.get_name()} hangs in destroy_node', flush=True)
+                threading.Event().wait()
+            super().destroy_node()
 
     return LaunchTalker()
 

@@ -2,17 +2,28 @@
 
 A signal never raises into the running code: :class:`StopSignals` takes it in a thread of its
 own, runs the node's ``on_stop_signal()`` if it has one (an urgent safe action), and ends the
-spin; then the node is closed and destroyed while the context is still up, and only then is
-the context shut down. Exit status 0 for a stop by signal.
+spin; then the executor is shut down, the node is closed and destroyed while the context is
+still up, and only then is the context shut down. Exit status 0 for a stop by signal.
+
+The middleware's part of the teardown (``destroy_node``, the context's shutdown) runs under a
+watchdog: should it block (it holds the GIL, so no Python thread could act), the interpreter's
+C-level ``faulthandler`` prints every thread's stack and ends the process with status 1 after
+``TEARDOWN_TIMEOUT_S``, before a launcher's escalation: a named failure instead of a silent
+hang that only SIGKILL ends.
 """
 from __future__ import annotations
 
+import io
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
 from .errors import InflasenseError
 from .ros_env import apply_localhost_default
+
+#: the longest the middleware's teardown of a node may take (s) before the process ends
+#: itself (under the launcher's 5 s to SIGTERM)
+TEARDOWN_TIMEOUT_S = 4.0
 
 
 class StopSignals:
@@ -139,6 +150,7 @@ def run_node(factory: Callable[..., Any], args: Sequence[str] | None = None,
     rclpy.init(args=list(sys.argv if args is None else args),
                signal_handler_options=SignalHandlerOptions.NO)
     node = None
+    executor = None
     status = 0
     try:
         node = factory()
@@ -159,12 +171,35 @@ def run_node(factory: Callable[..., Any], args: Sequence[str] | None = None,
         status = 2
     finally:
         try:
+            if executor is not None:
+                # no callback runs from here on, and the executor lets go of the node's entities
+                executor.shutdown(timeout_sec=TEARDOWN_TIMEOUT_S)
             if node is not None:
                 close = getattr(node, 'close', None)
                 if close is not None:
                     close()
-                node.destroy_node()
         finally:
-            rclpy.try_shutdown()
+            _teardown(node, rclpy.try_shutdown)
             signals.close(restore_handlers=False)
     return status
+
+
+def _teardown(node: Any, shutdown: Callable[[], Any]) -> None:
+    """``node.destroy_node()`` then ``shutdown()`` under the C-level watchdog (module doc): a
+    hang prints ``Timeout (0:00:04)!`` and every thread's stack on stderr, then exits with 1."""
+    import faulthandler
+    try:
+        sys.stderr.flush()
+        faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT_S, exit=True, file=sys.stderr)
+        armed = True
+    except (ValueError, OSError, AttributeError, io.UnsupportedOperation):
+        armed = False                   # no stderr file descriptor: no watchdog
+    try:
+        try:
+            if node is not None:
+                node.destroy_node()
+        finally:
+            shutdown()
+    finally:
+        if armed:
+            faulthandler.cancel_dump_traceback_later()
