@@ -34,7 +34,8 @@ def test_evaluate_reports_every_frame_and_writes_json_and_plots(setup):
     assert 0 < res['latency_ms']['p50'] <= res['latency_ms']['p99'] < 1000
     assert res['tof']['z_rmse_mm_disturbed'] > res['tof']['z_rmse_mm_undisturbed']
     assert 'camera RMSE (mm)' in proc.stdout and 'ToF' in proc.stdout
-    for f in ('estimate_vs_truth.png', 'error_distribution.png', 'tof_vs_camera.png'):
+    for f in ('estimate_vs_truth.png', 'error_distribution.png', 'error_vs_elongation.png',
+              'tof_vs_camera.png'):
         assert (d / 'rep' / f).stat().st_size > 1000
 
 

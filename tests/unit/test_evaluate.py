@@ -68,3 +68,21 @@ def test_undisturbed_span_from_metadata(tmp_path):
     (other / 'generate.json').write_text(json.dumps({'scenario': 'lateral',
                                                      'undisturbed_until_s': 17.0}))
     assert ev.undisturbed_span_s(other) == 17.0
+
+
+def test_errors_split_at_20mm_and_binned_by_true_elongation():
+    t = (np.arange(6) * NS // 10).astype(np.int64)
+    truth = np.array([[0, 0, 12.0], [0, 0, 15.0], [0, 0, 25.0], [0, 0, 28.0], [0, 0, 61.0],
+                      [0, 0, np.nan]])
+    est = truth.copy()
+    est[:, 0] = [3.0, -3.0, 1.0, -1.0, 2.0, 0.0]
+    est[5] = [0.0, 0.0, 50.0]
+    by = ev.CameraEval(t, est, truth, np.array([])).by_elongation()
+    assert by['below_20mm'] == {'frames': 2, 'x': 3.0, 'y': 0.0, 'z': 0.0}
+    assert by['from_20mm']['frames'] == 3                 # the frame without truth: neither
+    assert by['from_20mm']['x'] == np.sqrt((1 + 1 + 4) / 3)
+    bins = {(b['from_mm'], b['to_mm']): b for b in by['bins']}
+    assert bins[(10.0, 20.0)]['frames'] == 2 and bins[(20.0, 30.0)]['x'] == 1.0
+    assert bins[(60.0, 70.0)]['x'] == 2.0 and bins[(30.0, 40.0)]['frames'] == 0
+    summary = ev.CameraEval(t, est, truth, np.array([])).summary(0)
+    assert summary['by_elongation'] == by

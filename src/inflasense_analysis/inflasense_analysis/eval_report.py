@@ -53,6 +53,27 @@ def write_report(out_dir: str | Path, camera: Any = None, tof: Any = None, t0_ns
         files.append(out / 'error_distribution.png')
         fig.savefig(files[-1], dpi=110)
         plt.close(fig)
+
+        by = camera.by_elongation()
+        mids = [0.5 * (b['from_mm'] + b['to_mm']) for b in by['bins'] if b['frames']]
+        fig, ax = plt.subplots(figsize=(7, 3.6))
+        for name, colour in zip('xyz', ('tab:blue', 'tab:orange', 'tab:green'), strict=True):
+            ax.plot(mids, [b[name] for b in by['bins'] if b['frames']], 'o-', color=colour,
+                    label=f'{name}')
+        ax.axvline(20.0, color='grey', ls='--', lw=0.8, label='20 mm')
+        for b in by['bins']:
+            if b['frames']:
+                ax.annotate(str(b['frames']), (0.5 * (b['from_mm'] + b['to_mm']), 0),
+                            xycoords=('data', 'axes fraction'), xytext=(0, 3),
+                            textcoords='offset points', ha='center', fontsize=7, color='grey')
+        ax.set_xlabel('true elongation z (mm); frames per bin at the bottom')
+        ax.set_ylabel('RMSE (mm)')
+        ax.set_title('Camera error against elongation', fontsize=10)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        files.append(out / 'error_vs_elongation.png')
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
     if tof is not None and tof.stamps_ns.size:
         t = (tof.stamps_ns - t0_ns) / 1e9
         fig, ax = plt.subplots(figsize=(9, 3.5))

@@ -6,6 +6,7 @@ the replay through the real nodes is in :mod:`inflasense_analysis.replay`.
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -100,6 +101,12 @@ def read_stamped(path: str | Path, topic: str) -> tuple[np.ndarray, np.ndarray]:
     return s.t_ns, s.values
 
 
+#: below this true elongation the paper's lighting changes and its estimate gets worse (mm)
+LOW_ELONGATION_MM = 20.0
+#: bins of the error-vs-elongation figures (mm)
+ELONGATION_BINS_MM = (0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 110.0)
+
+
 def rmse(err: np.ndarray) -> float:
     """Root mean square over the finite entries (NaN if none)."""
     err = np.asarray(err, dtype=np.float64)
@@ -132,6 +139,27 @@ class CameraEval:
     def errors_mm(self) -> np.ndarray:
         return self.estimate_mm - self.truth_mm
 
+    def by_elongation(self, edges_mm: Sequence[float] = ELONGATION_BINS_MM
+                      ) -> dict[str, Any]:
+        """RMSE per axis below and from 20 mm of true elongation (the paper's lighting limit)
+        and per elongation bin: ``{'below_20mm': {...}, 'from_20mm': {...}, 'bins': [...]}``
+        (``None`` where no frame falls)."""
+        err = self.errors_mm()
+        both = np.isfinite(err).all(axis=1)
+        z = self.truth_mm[:, 2]
+
+        def part(sel: np.ndarray) -> dict[str, Any]:
+            sel = sel & both
+            n = int(sel.sum())
+            return {'frames': n,
+                    **{a: rmse(err[sel, i]) if n else None for i, a in enumerate('xyz')}}
+        with np.errstate(invalid='ignore'):
+            low = z < LOW_ELONGATION_MM
+            bins = [{'from_mm': float(a), 'to_mm': float(b), **part((z >= a) & (z < b))}
+                    for a, b in zip(edges_mm[:-1], edges_mm[1:], strict=True)]
+        return {'below_20mm': part(low), 'from_20mm': part(~low & np.isfinite(z)),
+                'bins': bins}
+
     def summary(self, t0_ns: int, split_s: float | None = None) -> dict[str, Any]:
         err = self.errors_mm()
         both = np.isfinite(err).all(axis=1)
@@ -150,6 +178,7 @@ class CameraEval:
         }
         if np.isfinite(self.duration_s) and self.duration_s > 0:
             out['rate_hz'] = self.estimated / self.duration_s
+        out['by_elongation'] = self.by_elongation()
         if split_s is not None:
             before = (self.stamps_ns - t0_ns) <= split_s * 1e9
             out['z_rmse_mm_undisturbed'] = rmse(err[both & before, 2])

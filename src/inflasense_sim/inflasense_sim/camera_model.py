@@ -52,11 +52,16 @@ import cv2
 import numpy as np
 
 from . import pattern
+from .nuisance import SHEET_FIELDS
 from .state import N_BELLOWS, LayerPose, SimState
 
 # --- camera [S/D, docs/simulator.md] -------------------------------------------------------------
 #: Kannala-Brandt coefficients of a published ELP 180 deg calibration (1920x1080) [S].
 ELP_D = (-0.079, 0.036, -0.042, 0.014)
+#: The camera's turn in its seat about the actuator axis (rad) [A]: the paper does not say how
+#: the image's rectangle lies against the Vicon axes; at 0 the image's long side (columns, u)
+#: runs along inflasense_base x (docs/simulator.md, "The x/y asymmetry", turns it).
+MOUNT_YAW_RAD = 0.0
 #: Focal length (px) at 640x480 [D, docs/simulator.md: fx ~ 568 px at 1920x1080 scaled].
 ELP_F_PX_640 = 250.0
 #: Half field of view (rad) [S: 180 deg fisheye].
@@ -199,6 +204,14 @@ def _atlas(pattern_seed: int, mm_per_px: float) -> tuple[np.ndarray, tuple, tupl
     return atlas, tuple(o0), tuple(o1), s0, s1
 
 
+def _nuisance_parts(state: SimState) -> tuple[np.ndarray, np.ndarray]:
+    """The state's nuisances: per sheet (slip x, y, twist, wrinkle depth) and the rest (the
+    camera seat dx, dy, tilt_x, tilt_y, the lid twist, the LED level - 1)."""
+    nu = np.asarray(state.nuisance, dtype=np.float64)
+    k = N_BELLOWS * SHEET_FIELDS
+    return nu[:k].reshape(N_BELLOWS, SHEET_FIELDS), nu[k:]
+
+
 class FisheyeRenderer:
     """Renders what the ELP 180 deg camera inside the actuator sees for a :class:`SimState`.
 
@@ -212,12 +225,15 @@ class FisheyeRenderer:
         noise: sensor noise and frame-to-frame nuisances on (off gives the expected image).
         pattern_seed: layout of the painted pattern (one actuator).
         mm_per_texel: texture resolution (mm).
+        mount_yaw_rad: how the camera is turned in its seat about the actuator axis: the
+            image's columns (u) run along ``inflasense_base`` x turned by this angle.
     """
 
     def __init__(self, width: int = 640, height: int = 480, seed: int = 0, *,
                  f_px: float | None = None, dist: Sequence[float] = ELP_D, grid_step: int = 8,
                  jpeg_quality: int = JPEG_QUALITY, noise: bool = True,
-                 pattern_seed: int = pattern.PATTERN_SEED, mm_per_texel: float = 0.2) -> None:
+                 pattern_seed: int = pattern.PATTERN_SEED, mm_per_texel: float = 0.2,
+                 mount_yaw_rad: float = MOUNT_YAW_RAD) -> None:
         if width % grid_step or height % grid_step:
             raise ValueError(f'image size {width}x{height} must be a multiple of '
                              f'grid_step {grid_step}')
@@ -231,6 +247,10 @@ class FisheyeRenderer:
         self.jpeg_quality = int(jpeg_quality)
         self.noise = bool(noise)
         self.seed = int(seed)
+        self.mount_yaw = float(mount_yaw_rad)
+        cy_, sy_ = np.cos(self.mount_yaw), np.sin(self.mount_yaw)
+        #: base -> camera frame of the seated camera (a turn about the axis)
+        self._R_mount = np.array([[cy_, sy_, 0.0], [-sy_, cy_, 0.0], [0.0, 0.0, 1.0]])
         self._rng = np.random.default_rng([self.seed, 7])
         self._texel_m = mm_per_texel * 1e-3
         (self._atlas, self._o0, self._o1,
@@ -293,7 +313,7 @@ class FisheyeRenderer:
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """Pixel coordinates (N, 2) of 3D points (N, 3) in ``inflasense_base`` (m)."""
-        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3) @ self._R_mount.T
         rho = np.hypot(p[:, 0], p[:, 1])
         theta = np.arctan2(rho, p[:, 2])
         td = distort(theta, self.dist)
@@ -313,20 +333,27 @@ class FisheyeRenderer:
 
     # --- geometry ------------------------------------------------------------------------
     def _layer_geoms(self, state: SimState) -> list[_LayerGeom]:
+        """Each sheet's geometry in the camera's frame: the state's layer poses seen from where
+        the camera sits in its seat, with the wrinkle depth of the fabric's folds."""
         out = []
         z_prev = 0.0
         n = len(state.layers)
+        sheets, seat = _nuisance_parts(state)
+        # base -> camera: the seat's offset and tilt (play), then the camera's turn in it
+        R_cam = self._R_mount @ rotation(seat[2], seat[3]).T
+        d_cam = np.array([seat[0], seat[1], 0.0])
         for i, lay in enumerate(state.layers):
             lid = i == n - 1
             z = max(lay.z, z_prev + MIN_LAYER_Z_M, MIN_LAYER_Z_M * (i + 1))
             rc = 0.0 if lid else self.cutout_r
             slant = self.outer_r - rc
-            drop = min(max(z - z_prev, 0.0) / 2.0, 0.95 * slant)
+            drop = min(max(z - z_prev, 0.0) / 2.0 * (1.0 + sheets[i, 3]), 0.95 * slant)
             sin_a = drop / slant
             cos_a = float(np.sqrt(1.0 - sin_a * sin_a))
-            out.append(_LayerGeom(R=rotation(lay.tilt_x, lay.tilt_y),
-                                  c=np.array([lay.x, lay.y, z]), rc=rc, sin_a=sin_a,
-                                  cos_a=cos_a, tan_a=sin_a / cos_a))
+            R = R_cam @ rotation(lay.tilt_x, lay.tilt_y)
+            c = R_cam @ (np.array([lay.x, lay.y, z]) - d_cam)
+            out.append(_LayerGeom(R=R, c=c, rc=rc, sin_a=sin_a, cos_a=cos_a,
+                                  tan_a=sin_a / cos_a))
             z_prev = z
         return out
 
@@ -471,10 +498,15 @@ class FisheyeRenderer:
         off = np.float32(self.outer_r) * sc
         lms = self._light_maps(geoms)
         n = len(geoms)
-        jit = np.zeros((n, 3))
+        sheets, seat = _nuisance_parts(state)
+        flicker *= 1.0 + seat[5]                      # the LEDs' level
+        # the fabric's slip on each sheet, and the grip's twist shared out along the stack
+        jit = sheets[:n, :3].copy()
+        jit[:, :2] = jit[:, :2] @ self._R_mount[:2, :2].T   # the fabric's axes are the base's
+        jit[:, 2] += seat[4] * (np.arange(n) + 1.0) / n
         if rng is not None:
-            jit = rng.standard_normal((n, 3)) * [FLUTTER_SHIFT_M, FLUTTER_SHIFT_M,
-                                                 FLUTTER_TWIST_RAD]
+            jit += rng.standard_normal((n, 3)) * [FLUTTER_SHIFT_M, FLUTTER_SHIFT_M,
+                                                  FLUTTER_TWIST_RAD]
         levels = [1 if g.c[2] / self.f > 1.5 * self._texel_m else 0 for g in geoms]
         uv_all, flat_all, m_all = self._coarse_layers(geoms, levels, jit)
         uv_full = sm_full = None

@@ -19,7 +19,7 @@ import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -37,8 +37,9 @@ from inflasense_mocap_bridge.node import MocapConfig, base_transform, pose_msg
 from inflasense_tof.backends import RangeReading
 from inflasense_tof.node import TofConfig, range_msg
 
-from .scenarios import SCENARIOS, Simulation
-from .state import STATE_BATCH
+from .nuisance import NuisanceParams, describe, parse_nuisances
+from .scenarios import SCENARIOS, Simulation, with_nuisance
+from .state import STATE_BATCH, STATE_LABEL
 
 #: stamps of a generated bag start here, as those of a lockstep run: fixed, so bags are
 #: reproducible
@@ -63,6 +64,7 @@ class GenerateSpec:
     mocap_rate_hz: float = 200.0   # [S] Vicon at 200 Hz
     state_rate_hz: float = 200.0   # /sim/state, /sim/pose, /sim/pressure as sim_node
     encoding: str = 'mono8'
+    nuisances: str = 'all'         # the rig's nuisances (inflasense_sim.nuisance)
 
     def validate(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -76,6 +78,7 @@ class GenerateSpec:
                 raise GenerateError(f'{name} must be in (0, 1000] Hz, got {v!r}')
         if self.encoding not in ('mono8', 'bgr8'):
             raise GenerateError(f"encoding must be 'mono8' or 'bgr8', got {self.encoding!r}")
+        parse_nuisances(self.nuisances)
 
     @property
     def duration_s(self) -> float:
@@ -151,8 +154,8 @@ def frame_rng(seed: int, index: int, stream: int) -> np.random.Generator:
 def _frame_job(index: int, snaps: list[tuple]) -> tuple[list[tuple[str, int, bytes]], dict]:
     """Messages of frame ``index``: the sensor samples since the previous frame, then the frame.
 
-    ``snaps``: plant snapshots ``(kinds, t_ns, heights, p_gauge, hand_xy, hand_tilt)`` in time
-    order; the last one is the camera's.
+    ``snaps``: plant snapshots ``(kinds, t_ns, heights, p_gauge, hand_xy, hand_tilt,
+    nuisances)`` in time order; the last one is the camera's.
     """
     from rclpy.serialization import serialize_message
 
@@ -171,8 +174,8 @@ def _frame_job(index: int, snaps: list[tuple]) -> tuple[list[tuple[str, int, byt
         if batch:
             out.append(('/sim/state', batch[-1].t_ns, serialize_message(w.state_msg(batch))))
             batch.clear()
-    for kinds, t_ns, hs, p_g, hand_xy, hand_tilt in snaps:
-        st = build_state(w.params, hs, p_g, t_ns, hand_xy, hand_tilt)
+    for kinds, t_ns, hs, p_g, hand_xy, hand_tilt, nu in snaps:
+        st = with_nuisance(build_state(w.params, hs, p_g, t_ns, hand_xy, hand_tilt), nu)
         msgs = []
         if 'state' in kinds:
             batch.append(st)
@@ -216,13 +219,20 @@ def _period_ns(hz: float) -> float:
     return 1e9 / hz
 
 
-def _simulate(spec: GenerateSpec) -> Iterator[tuple[int, list[tuple]]]:
+def _simulation(spec: GenerateSpec, params: NuisanceParams | None = None) -> Simulation:
+    enabled = parse_nuisances(spec.nuisances)
+    params = replace(params, enabled=enabled) if params else NuisanceParams(enabled=enabled)
+    return Simulation(spec.scenario, spec.seed, nuisances=params)
+
+
+def _simulate(spec: GenerateSpec, nuisance_params: NuisanceParams | None = None
+              ) -> Iterator[tuple[int, list[tuple]]]:
     """Run the plant; per camera frame yield (index, snapshots since the previous frame).
 
     A snapshot is what :func:`~inflasense_sim.plant.build_state` needs, so that the states are
     built (and measured, and rendered) in the workers; the plant itself runs here, in order.
     """
-    sim = Simulation(spec.scenario, spec.seed)
+    sim = _simulation(spec, nuisance_params)
     pl = sim.plant
     dt_ns = int(round(pl.p.dt_s * 1e9))
     periods = {'state': _period_ns(spec.state_rate_hz), 'mocap': _period_ns(spec.mocap_rate_hz),
@@ -241,7 +251,8 @@ def _simulate(spec: GenerateSpec) -> Iterator[tuple[int, list[tuple]]]:
             count[k] += 1
         hand = pl.hand
         snaps.append((kinds, EPOCH_NS + sim.t_ns, pl.bellow_heights(), pl.p_gauge_pa,
-                      hand.target_xy_m if hand.grip else None, hand.target_tilt_rad))
+                      hand.target_xy_m if hand.grip else None, hand.target_tilt_rad,
+                      sim.nuisance_values()))
         if 'cam' in kinds:
             yield count['cam'] - 1, snaps
             snaps = []
@@ -249,7 +260,8 @@ def _simulate(spec: GenerateSpec) -> Iterator[tuple[int, list[tuple]]]:
 
 def generate(out: str | Path, spec: GenerateSpec,
              renderer_factory: Callable[[int], Any] = default_renderer,
-             workers: int | None = None, progress: bool = True) -> dict[str, Any]:
+             workers: int | None = None, progress: bool = True,
+             nuisance_params: NuisanceParams | None = None) -> dict[str, Any]:
     """Write the data set of ``spec`` to a new bag at ``out``.
 
     Args:
@@ -260,6 +272,8 @@ def generate(out: str | Path, spec: GenerateSpec,
         workers: rendering processes (0: render in this process; default: the CPU count, at
             most 4).
         progress: a tqdm bar on stderr.
+        nuisance_params: strengths of the rig's nuisances (default: the model's own); which
+            of them are on is ``spec.nuisances``.
 
     Returns:
         A summary: counts per topic, seconds, frames/s, the ToF status counts.
@@ -304,7 +318,7 @@ def generate(out: str | Path, spec: GenerateSpec,
                     status[k] = status.get(k, 0) + v
                 bar.update(1)
 
-            for idx, snaps in _simulate(spec):
+            for idx, snaps in _simulate(spec, nuisance_params):
                 if pool is not None:
                     window.append(pool.apply_async(_frame_job, (idx, snaps)))
                 else:
@@ -325,8 +339,11 @@ def generate(out: str | Path, spec: GenerateSpec,
             pool.close()
             pool.join()
     elapsed = time.perf_counter() - t_start
-    sim_probe = Simulation(spec.scenario, spec.seed)
+    sim_probe = _simulation(spec, nuisance_params)
     meta = {'generator': 'inflasense generate', **asdict(spec),
+            'nuisances': describe(parse_nuisances(spec.nuisances)), 'state_label': STATE_LABEL,
+            'nuisance_strengths': {k: v for k, v in asdict(sim_probe.nuisance.p).items()
+                                   if k != 'enabled'},
             'start_ns': EPOCH_NS, 'end_ns': EPOCH_NS + int(round(spec.duration_s * 1e9)),
             **sim_probe.scenario.metadata()}
     if 'undisturbed_until_s' in meta:
@@ -338,5 +355,18 @@ def generate(out: str | Path, spec: GenerateSpec,
             'workers': workers, 'meta': meta}
 
 
+def made_by_this_simulator(bag: str | Path) -> bool:
+    """Whether ``bag``'s ``generate.json`` says it was generated with this state layout and
+    these nuisance strengths (scripts reuse such a bag instead of generating it again)."""
+    try:
+        meta = json.loads((Path(bag) / META_FILE).read_text())
+    except (OSError, ValueError):
+        return False
+    strengths = {k: v for k, v in asdict(NuisanceParams()).items() if k != 'enabled'}
+    return (meta.get('state_label') == STATE_LABEL
+            and meta.get('nuisance_strengths') == json.loads(json.dumps(strengths)))
+
+
 __all__ = ['EPOCH_NS', 'META_FILE', 'TOPICS', 'GenerateError', 'GenerateSpec',
-           'camera_info_msg', 'default_renderer', 'frame_rng', 'generate']
+           'camera_info_msg', 'default_renderer', 'frame_rng', 'generate',
+           'made_by_this_simulator']

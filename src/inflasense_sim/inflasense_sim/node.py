@@ -50,6 +50,7 @@ from inflasense_common.node_main import run_node
 from inflasense_common.params import check, declare_config
 from inflasense_common.stamps import fill_stamp
 
+from .nuisance import NUISANCES, NuisanceError, NuisanceParams, parse_nuisances
 from .scenarios import SCENARIOS, Simulation
 from .state import STATE_BATCH, STATE_LABEL, STATE_LEN, SimState
 
@@ -89,6 +90,9 @@ class SimConfig:
     start_settle_s: float = field(default=1.0, metadata={
         'description': 'lockstep: start once every participant reported and the graph\'s '
                        'publishers and subscribers did not change for this long (s, wall)'})
+    nuisances: str = field(default='all', metadata={
+        'description': "the rig's nuisances (fabric folds, grip twist, camera mount play, LED "
+                       "drift): all | none | a list such as folds,led or all,-mount"})
     stall_warn_s: float = field(default=5.0, metadata={
         'description': 'lockstep: warn (naming who it waits for) after this long without '
                        'progress (s, wall)'})
@@ -101,6 +105,11 @@ class SimConfig:
         check(self.duration_s >= 0, 'duration_s', '>= 0', self.duration_s)
         check(self.stall_warn_s > 0, 'stall_warn_s', '> 0', self.stall_warn_s)
         check(self.start_settle_s >= 0, 'start_settle_s', '>= 0', self.start_settle_s)
+        try:
+            parse_nuisances(self.nuisances)
+        except NuisanceError:
+            check(False, 'nuisances', 'all, none or a list of ' + ', '.join(NUISANCES),
+                  self.nuisances)
 
 
 def state_msg(states: SimState | Sequence[SimState]) -> Any:
@@ -142,7 +151,8 @@ class SimNode(Node):
         from rosgraph_msgs.msg import Clock
         self._Clock = Clock
         self.cfg = declare_config(self, SimConfig)
-        self.sim = Simulation(self.cfg.scenario, self.cfg.seed)
+        self.sim = Simulation(self.cfg.scenario, self.cfg.seed, nuisances=NuisanceParams(
+            enabled=parse_nuisances(self.cfg.nuisances)))
         self._pub_state = self.create_publisher(Float64MultiArray, '/sim/state',
                                                 qos('/sim/state'))
         self._pub_pose = self.create_publisher(PoseStamped, '/sim/pose', qos('/sim/pose'))

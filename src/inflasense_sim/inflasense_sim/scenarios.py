@@ -5,6 +5,8 @@
   moved laterally in x and y, alone and combined with the elongation sweeps.
 - ``lateral``: the paper's ToF experiment: for the first ``UNDISTURBED_S`` = 19 s the elongation
   varies and nobody touches the grip; then the grip is moved laterally while it keeps varying.
+  The first sweep goes down to the bottom of the range, so every test run has short elongations
+  (where the paper's lighting changes).
 - ``control``: nobody; the valves come from the pressure controller (``/valves/duty``).
 
 The person is modelled as a slow human-in-the-loop: they aim at an elongation, set the regulator
@@ -17,14 +19,16 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from inflasense_common.errors import ConfigError
 
+from . import pattern
+from .nuisance import NuisanceParams, NuisanceProcess
 from .plant import HandInput, Plant, PlantParams
-from .state import SimState
+from .state import N_BELLOWS, SimState
 
 SCENARIOS = ('collect', 'lateral', 'control')
 UNDISTURBED_S = 19.0          # [S] the paper's ToF trajectory is undisturbed up to 19 s
@@ -71,10 +75,17 @@ class Track:
 
 
 def _elongation_track(rng: np.random.Generator, t0: float, t1: float, z0: float,
-                      seg: tuple[float, float], hold_p: float = 0.3) -> list:
-    """Waypoints of the elongation target: sweeps between random heights, sometimes holds."""
+                      seg: tuple[float, float], hold_p: float = 0.3,
+                      low_first: bool = False) -> list:
+    """Waypoints of the elongation target: sweeps between random heights, sometimes holds.
+    ``low_first``: the first sweep goes down to the bottom of the range (a test run that covers
+    the short elongations, where the lighting changes)."""
     pts = [(t0, (z0,))]
     t, z = t0, z0
+    if low_first:
+        t += float(rng.uniform(*seg))
+        z = Z_MIN_M + float(rng.uniform(0.0, 0.004))
+        pts.append((t, (z,)))
     while t < t1:
         dur = float(rng.uniform(*seg))
         if rng.random() < 0.25:
@@ -172,7 +183,7 @@ class Scenario:
             self._lat = Track(pts)
         elif name == 'lateral':
             self._z = Track(_elongation_track(rng, 0.0, duration_s, 0.04, (2.5, 6.0),
-                                              hold_p=0.15))
+                                              hold_p=0.15, low_first=True))
             pts, self._grips = _lateral_track(rng, UNDISTURBED_S, duration_s, episodes=False)
             self._lat = Track(pts)
         self._grip_starts = [g[0] for g in self._grips]
@@ -212,15 +223,20 @@ class Simulation:
     The person acts every ``human_period_s`` (100 Hz); the plant steps at its own ``dt_s``.
     In the ``control`` scenario the valve duties come from :meth:`set_duty`; in the others the
     valves stay shut (the rig is inflated by hand through the regulator) and duties are ignored.
+    The rig's nuisances (:mod:`inflasense_sim.nuisance`) step on the person's period too.
     """
 
     def __init__(self, scenario: str, seed: int = 0, params: PlantParams | None = None,
-                 human_period_s: float = 0.01) -> None:
+                 human_period_s: float = 0.01,
+                 nuisances: NuisanceParams | None = None) -> None:
         self.plant = Plant(params)
         self.scenario = Scenario(scenario, seed, self.plant.static_pressure_pa)
         z0 = self.scenario.z_target(0.0)
         if z0 is not None:
             self.plant.reset(h_m=z0 - self.plant.p.marker_offset_m)
+        slant = [pattern.OUTER_RADIUS_M - pattern.CUTOUT_RADIUS_M] * (N_BELLOWS - 1)
+        self.nuisance = NuisanceProcess(seed, N_BELLOWS, slant + [pattern.OUTER_RADIUS_M],
+                                        nuisances)
         self._human_every = max(1, int(round(human_period_s / self.plant.p.dt_s)))
         self._next_human = 0
 
@@ -245,6 +261,8 @@ class Simulation:
         done = 0
         while done < n:
             if pl._k >= self._next_human:
+                if pl._k:
+                    self._step_nuisance()
                 z = pl.h + pl.p.marker_offset_m
                 pl.set_hand(self.scenario.hand(pl.t_s, z))
                 self._next_human = pl._k + self._human_every
@@ -258,8 +276,43 @@ class Simulation:
         if n > 0:
             self.step(n)
 
+    def _step_nuisance(self) -> None:
+        # the layers' lateral travel from the hand's: the lid follows the grip's target (back to
+        # the axis when let go), each layer a share by its place in the stack (solving the
+        # lateral chain for it at 100 Hz would cost more than the plant)
+        hand = self.plant.hand
+        gx, gy = hand.target_xy_m if hand.grip else (0.0, 0.0)
+        n = N_BELLOWS
+        xy = [(gx * (i + 1) / n, gy * (i + 1) / n) for i in range(n)]
+        self.nuisance.step(self.plant.t_s, self.plant.bellow_heights(), xy, hand.grip,
+                           hand.target_xy_m)
+
     def state(self, t_ns: int | None = None) -> SimState:
-        return self.plant.state(t_ns)
+        """The true state now, nuisances included (the grip's twist turns the lid)."""
+        return with_nuisance(self.plant.state(t_ns), self.nuisance_values())
+
+    def nuisance_values(self) -> tuple[float, ...]:
+        """The nuisance vector of the present instant."""
+        return self.nuisance.values(self.plant.bellow_heights())
 
 
-__all__ = ['SCENARIOS', 'UNDISTURBED_S', 'Scenario', 'ScenarioError', 'Simulation', 'Track']
+def with_nuisance(st: SimState, nu: tuple[float, ...]) -> SimState:
+    """``st`` (a plant state) with the nuisance vector ``nu``; the grip's twist turns the lid
+    about its own axis (the marker frame with it; the point of interest is on the axis)."""
+    twist = nu[-2]
+    quat = st.quat
+    if twist:
+        h = 0.5 * twist
+        quat = _quat_mul(quat, (0.0, 0.0, math.sin(h), math.cos(h)))
+    return replace(st, quat=quat, nuisance=tuple(nu))
+
+
+def _quat_mul(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float, float]:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
+
+
+__all__ = ['SCENARIOS', 'UNDISTURBED_S', 'Scenario', 'ScenarioError', 'Simulation', 'Track',
+           'with_nuisance']

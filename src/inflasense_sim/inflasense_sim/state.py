@@ -13,13 +13,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import nuisance as _nuisance
+
 N_BELLOWS = 4
-STATE_LABEL = 'inflasense_sim_state_v1'
+STATE_LABEL = 'inflasense_sim_state_v2'
 _LAYER_FIELDS = 5   # x, y, z, tilt_x, tilt_y
 #: states per /sim/state message (sim_node's default ``state_batch``; generate writes the same)
 STATE_BATCH = 2
-#: values of one state vector: t_s, p_gauge, the layers, poi (3), quat (4)
-STATE_LEN = 2 + N_BELLOWS * _LAYER_FIELDS + 7
+#: values of the nuisance vector (:mod:`inflasense_sim.nuisance`)
+NUISANCE_LEN = _nuisance.size(N_BELLOWS)
+#: values of one state vector: t_s, p_gauge, the layers, poi (3), quat (4), the nuisances
+STATE_LEN = 2 + N_BELLOWS * _LAYER_FIELDS + 7 + NUISANCE_LEN
 
 
 @dataclass(frozen=True)
@@ -49,6 +53,8 @@ class SimState:
         layers: N_BELLOWS layer poses, bottom to top.
         poi: point of interest (centre of the marker frame above the top lid), (x, y, z) in m.
         quat: orientation of the top lid (x, y, z, w).
+        nuisance: what else the camera sees of the rig (:mod:`inflasense_sim.nuisance`: the
+            fabric's folds, the grip's twist, the camera's seat, the LED level); zeros: none.
     """
 
     t_ns: int = 0
@@ -57,14 +63,18 @@ class SimState:
         LayerPose(z=0.01 * (i + 1)) for i in range(N_BELLOWS)))
     poi: tuple[float, float, float] = (0.0, 0.0, 0.05)
     quat: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+    nuisance: tuple[float, ...] = (0.0,) * NUISANCE_LEN
 
     def to_array(self) -> np.ndarray:
-        """Flat float64 vector: [t_s, p_gauge, layers (5 each), poi (3), quat (4)]."""
+        """Flat float64 vector: [t_s, p_gauge, layers (5 each), poi (3), quat (4), nuisance]."""
         vals = [self.t_ns * 1e-9, self.p_gauge_pa]
         for lay in self.layers:
             vals += [lay.x, lay.y, lay.z, lay.tilt_x, lay.tilt_y]
         vals += list(self.poi) + list(self.quat)
-        return np.asarray(vals, dtype=np.float64)
+        nu = list(self.nuisance)
+        if len(nu) != NUISANCE_LEN:
+            raise ValueError(f'nuisance vector must have {NUISANCE_LEN} values, got {len(nu)}')
+        return np.asarray(vals + nu, dtype=np.float64)
 
     @classmethod
     def from_array(cls, a: np.ndarray | list[float], t_ns: int | None = None) -> SimState:
@@ -80,7 +90,8 @@ class SimState:
         return cls(t_ns=int(round(a[0] * 1e6)) * 1000 if t_ns is None else int(t_ns),
                    p_gauge_pa=float(a[1]), layers=layers,
                    poi=(float(a[k]), float(a[k + 1]), float(a[k + 2])),
-                   quat=tuple(float(v) for v in a[k + 3: k + 7]))  # type: ignore[arg-type]
+                   quat=tuple(float(v) for v in a[k + 3: k + 7]),  # type: ignore[arg-type]
+                   nuisance=tuple(float(v) for v in a[k + 7:]))
 
     @classmethod
     def batch_from_array(cls, a: np.ndarray | list[float]) -> list[SimState]:

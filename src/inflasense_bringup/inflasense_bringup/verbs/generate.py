@@ -46,13 +46,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='rendering processes (0: none; default: CPU count, at most 4)')
     parser.add_argument('--preview', metavar='DIR', default=None,
                         help='also write preview PNGs of the renderer to DIR')
+    parser.add_argument('--nuisances', default='all', metavar='LIST',
+                        help="the rig's nuisances: all (default), none, or a list such as "
+                             "folds,led or all,-mount (folds, twist, mount, led)")
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
 def main(args: argparse.Namespace) -> int:
     from inflasense_sim.dataset import GenerateSpec, generate
     spec = GenerateSpec(scenario=args.scenario, frames=args.frames, seed=args.seed,
-                        rate_hz=args.rate, storage=args.storage, encoding=args.encoding)
+                        rate_hz=args.rate, storage=args.storage, encoding=args.encoding,
+                        nuisances=args.nuisances)
     spec.validate()
     if args.workers is not None and args.workers < 0:
         from inflasense_sim.dataset import GenerateError
@@ -60,7 +64,8 @@ def main(args: argparse.Namespace) -> int:
     res = generate(args.output, spec, workers=args.workers, progress=not args.no_progress)
     counts = ', '.join(f'{t} {n}' for t, n in res['counts'].items())
     print(f"wrote {res['path']}: {spec.frames} frames of scenario {spec.scenario} "
-          f"(seed {spec.seed}, {spec.duration_s:.1f} s simulated) in {res['seconds']:.1f} s, "
+          f"(seed {spec.seed}, nuisances {res['meta']['nuisances']}, "
+          f"{spec.duration_s:.1f} s simulated) in {res['seconds']:.1f} s, "
           f"{res['frames_per_s']:.0f} frames/s")
     print(f'messages: {counts}')
     if args.preview:
