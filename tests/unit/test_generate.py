@@ -103,6 +103,37 @@ def test_same_arguments_same_content_whatever_the_workers(tmp_path):
     assert content(a) != content(c)
 
 
+def test_nuisances_switch_and_are_recorded(tmp_path):
+    from inflasense_sim.dataset import made_by_this_simulator
+    from inflasense_sim.state import N_BELLOWS, SimState
+    gen = {}
+    for name in ('all', 'none', 'all,-led'):
+        out = tmp_path / name.replace(',', '_')
+        generate(out, GenerateSpec('collect', 6, seed=4, nuisances=name),
+                 renderer_factory=StandIn, workers=0, progress=False)
+        meta = json.loads((out / META_FILE).read_text())
+        with BagReader(out) as bag:
+            gen[name] = [st.nuisance for m in bag.messages(['/sim/state'])
+                         for st in SimState.batch_from_array(
+                             deserialize(m.data, m.msgtype).data)]
+        assert meta['nuisances'] == {'all': 'all', 'none': 'none',
+                                     'all,-led': 'folds,twist,mount'}[name]
+        assert not made_by_this_simulator(out)      # a stand-in camera: not the simulator's
+    assert all(not any(v) for v in gen['none'])
+    assert all(v[-1] != 0.0 for v in gen['all'])                    # the LED level
+    assert all(v[-1] == 0.0 for v in gen['all,-led'])
+    k = N_BELLOWS * 4
+    assert [v[:k] for v in gen['all,-led']] == [v[:k] for v in gen['all']]   # same folds
+    real = tmp_path / 'real'
+    generate(real, GenerateSpec('collect', 2, seed=4), workers=0, progress=False)
+    assert made_by_this_simulator(real)
+    meta_file = real / META_FILE
+    meta = json.loads(meta_file.read_text())
+    meta['nuisance_strengths']['fold_shift_m'] *= 2
+    meta_file.write_text(json.dumps(meta))
+    assert not made_by_this_simulator(real)                        # other strengths: stale
+
+
 def test_bad_input_is_refused(tmp_path):
     with pytest.raises(GenerateError, match='unknown scenario'):
         generate(tmp_path / 'x', GenerateSpec('wobble', 5), renderer_factory=StandIn)
@@ -128,7 +159,10 @@ def test_cli_writes_a_bag_with_the_real_renderer_and_refuses_bad_input(tmp_path)
         img = next(m for m in bag.messages(['/camera/image_raw']))
     arr = image_to_array(deserialize(img.data, img.msgtype))
     assert arr.shape == (480, 640) and arr.std() > 5.0
+    assert 'nuisances all' in r.stdout
     for args, text in ((['--scenario', 'wobble', '--frames', '5'], 'unknown scenario'),
+                       (['--scenario', 'collect', '--frames', '5', '--nuisances', 'dust'],
+                        "unknown nuisance 'dust'"),
                        (['--scenario', 'collect', '--frames', '0'], 'positive'),
                        (['--scenario', 'collect', '--frames', '-3'], 'positive'),
                        (['--scenario', 'collect', '--frames', '5'], 'exists')):

@@ -7,7 +7,8 @@ run (offline: no replay, the figures are those of the replay). Variants:
 
 * ``all``: every nuisance; ``none``: none; ``-NAME``: all but that one.
 * with ``asymmetry``: the paper's open question on x vs y, each variant with every nuisance:
-  ``camera turned 90 deg`` (the image's rectangle turned against the axes), ``square image``
+  ``camera turned 90 deg`` (the image's rectangle turned against the axes: its long side
+  along x instead of y), ``square image``
   (480 x 480, the same lens: no rectangle), ``another pattern`` (another stencil layout) and
   ``isotropic fabric`` (the same fold slip along x and y).
 
@@ -45,10 +46,9 @@ def variants(asymmetry: bool = False) -> list[Variant]:
     out = [Variant('all'), Variant('none', 'none')]
     out += [Variant(f'-{n}', f'all,-{n}') for n in NUISANCES]
     if asymmetry:
-        import math as _m
-
-        from inflasense_sim.camera_model import ELP_F_PX_640
-        out += [Variant('camera turned 90 deg', renderer={'mount_yaw_rad': _m.pi / 2}),
+        from inflasense_sim.camera_model import ELP_F_PX_640, MOUNT_YAW_RAD
+        out += [Variant('camera turned 90 deg',
+                        renderer={'mount_yaw_rad': MOUNT_YAW_RAD - math.pi / 2}),
                 Variant('square image', renderer={'width': 480, 'height': 480,
                                                   'f_px': ELP_F_PX_640}),
                 Variant('another pattern', renderer={'pattern_seed': 7}),

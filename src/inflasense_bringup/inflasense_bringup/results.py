@@ -322,6 +322,17 @@ def train_section(train: dict[str, Any], path: Path) -> list[str]:
     return lines
 
 
+def _by_elongation_rows(by: dict[str, Any]) -> list[list[str]]:
+    rows = []
+    for key, what in (('below_20mm', 'below'), ('from_20mm', 'from')):
+        part = by.get(key)
+        if part:
+            rows.append([f'camera RMSE x / y / z {what} 20 mm true elongation (mm; frames)',
+                         ' / '.join(_num(part.get(a)) for a in 'xyz')
+                         + f' ({part.get("frames")})'])
+    return rows
+
+
 def replay_section(ev: dict[str, Any]) -> list[str]:
     r, mx, lat = ev.get('rmse_mm') or {}, ev.get('max_error_mm') or {}, ev.get('latency_ms') or {}
     tof = ev.get('tof') or {}
@@ -331,6 +342,7 @@ def replay_section(ev: dict[str, Any]) -> list[str]:
         ['camera RMSE x / y / z (mm)', ' / '.join(_num(r.get(a)) for a in 'xyz')],
         ['camera max error x / y / z, norm (mm)',
          ' / '.join(_num(mx.get(a)) for a in 'xyz') + f', {_num(mx.get("norm"))}'],
+        *_by_elongation_rows(ev.get('by_elongation') or {}),
         [f'camera z RMSE undisturbed (first {_num(ev.get("undisturbed_s"), "{:g}")} s) / '
          'disturbed (mm)', f'{_num(ev.get("z_rmse_mm_undisturbed"))} / '
                            f'{_num(ev.get("z_rmse_mm_disturbed"))}'],

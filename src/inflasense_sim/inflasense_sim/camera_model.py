@@ -58,10 +58,11 @@ from .state import N_BELLOWS, LayerPose, SimState
 # --- camera [S/D, docs/simulator.md] -------------------------------------------------------------
 #: Kannala-Brandt coefficients of a published ELP 180 deg calibration (1920x1080) [S].
 ELP_D = (-0.079, 0.036, -0.042, 0.014)
-#: The camera's turn in its seat about the actuator axis (rad) [A]: the paper does not say how
-#: the image's rectangle lies against the Vicon axes; at 0 the image's long side (columns, u)
-#: runs along inflasense_base x (docs/simulator.md, "The x/y asymmetry", turns it).
-MOUNT_YAW_RAD = 0.0
+#: The camera's turn in its seat about the actuator axis (rad) [A/D]: the paper does not say how
+#: the image's rectangle lies against the Vicon axes. In the simulator the axis along the image's
+#: short side (rows, v) is estimated worse (docs/simulator.md, "The x/y asymmetry"); at 90 deg
+#: that is inflasense_base x, the paper's worse axis.
+MOUNT_YAW_RAD = float(np.pi / 2)
 #: Focal length (px) at 640x480 [D, docs/simulator.md: fx ~ 568 px at 1920x1080 scaled].
 ELP_F_PX_640 = 250.0
 #: Half field of view (rad) [S: 180 deg fisheye].
@@ -306,6 +307,12 @@ class FisheyeRenderer:
         st = np.sin(theta)
         return np.stack([st * np.cos(phi), st * np.sin(phi), np.cos(theta)]).astype(np.float32)
 
+    @property
+    def mount_rotation(self) -> np.ndarray:
+        """The rotation ``inflasense_base`` -> camera frame of the camera turned in its seat
+        (``camera_info()`` describes the camera frame)."""
+        return self._R_mount.copy()
+
     def pixel_rays(self, uv: np.ndarray) -> np.ndarray:
         """Unit ray directions (N, 3) of pixels ``uv`` (N, 2), as the renderer casts them."""
         uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
@@ -500,9 +507,10 @@ class FisheyeRenderer:
         n = len(geoms)
         sheets, seat = _nuisance_parts(state)
         flicker *= 1.0 + seat[5]                      # the LEDs' level
-        # the fabric's slip on each sheet, and the grip's twist shared out along the stack
+        # the fabric's slip on each sheet (in the sheet's own frame, whose axes are the base's
+        # for an untilted layer however the camera is turned), and the grip's twist shared out
+        # along the stack
         jit = sheets[:n, :3].copy()
-        jit[:, :2] = jit[:, :2] @ self._R_mount[:2, :2].T   # the fabric's axes are the base's
         jit[:, 2] += seat[4] * (np.arange(n) + 1.0) / n
         if rng is not None:
             jit += rng.standard_normal((n, 3)) * [FLUTTER_SHIFT_M, FLUTTER_SHIFT_M,

@@ -344,6 +344,7 @@ def generate(out: str | Path, spec: GenerateSpec,
             'nuisances': describe(parse_nuisances(spec.nuisances)), 'state_label': STATE_LABEL,
             'nuisance_strengths': {k: v for k, v in asdict(sim_probe.nuisance.p).items()
                                    if k != 'enabled'},
+            'camera_mount_yaw_rad': _mount_yaw(renderer_factory),
             'start_ns': EPOCH_NS, 'end_ns': EPOCH_NS + int(round(spec.duration_s * 1e9)),
             **sim_probe.scenario.metadata()}
     if 'undisturbed_until_s' in meta:
@@ -355,16 +356,32 @@ def generate(out: str | Path, spec: GenerateSpec,
             'workers': workers, 'meta': meta}
 
 
+def _mount_yaw(factory: Callable[[int], Any]) -> float | None:
+    """The camera's turn in its seat in the renderers ``factory`` makes: the default renderer's,
+    or that of a ``functools.partial`` over a keyword dict (as ``inflasense ablation`` builds);
+    None when it cannot be known."""
+    from .camera_model import MOUNT_YAW_RAD
+    if factory is default_renderer:
+        return MOUNT_YAW_RAD
+    args = getattr(factory, 'args', ())
+    if args and isinstance(args[0], dict):
+        return float(args[0].get('mount_yaw_rad', MOUNT_YAW_RAD))
+    return None
+
+
 def made_by_this_simulator(bag: str | Path) -> bool:
-    """Whether ``bag``'s ``generate.json`` says it was generated with this state layout and
-    these nuisance strengths (scripts reuse such a bag instead of generating it again)."""
+    """Whether ``bag``'s ``generate.json`` says it was generated with this state layout, these
+    nuisance strengths and this camera turn (scripts reuse such a bag instead of generating it
+    again)."""
     try:
         meta = json.loads((Path(bag) / META_FILE).read_text())
     except (OSError, ValueError):
         return False
     strengths = {k: v for k, v in asdict(NuisanceParams()).items() if k != 'enabled'}
+    from .camera_model import MOUNT_YAW_RAD
     return (meta.get('state_label') == STATE_LABEL
-            and meta.get('nuisance_strengths') == json.loads(json.dumps(strengths)))
+            and meta.get('nuisance_strengths') == json.loads(json.dumps(strengths))
+            and meta.get('camera_mount_yaw_rad') == MOUNT_YAW_RAD)
 
 
 __all__ = ['EPOCH_NS', 'META_FILE', 'TOPICS', 'GenerateError', 'GenerateSpec',

@@ -95,7 +95,7 @@ class NuisanceParams:
     enabled: frozenset[str] = field(default_factory=lambda: frozenset(NUISANCES))
     #: in-plane slip of the paint on a fully slack sheet, 1 sigma, the geometric mean of the
     #: two axes (m) [D: 0.5-3 mm]
-    fold_shift_m: float = 0.0018
+    fold_shift_m: float = 0.0021
     #: woven fabric is orthotropic: the slip along the weft (inflasense_base x) over the slip
     #: along the warp (y); ``fold_shift_m`` is their geometric mean [D/A: 1-5]
     fold_weft_ratio: float = 5.0

@@ -76,15 +76,16 @@ class Track:
 
 def _elongation_track(rng: np.random.Generator, t0: float, t1: float, z0: float,
                       seg: tuple[float, float], hold_p: float = 0.3,
-                      low_first: bool = False) -> list:
+                      low_first: np.random.Generator | None = None) -> list:
     """Waypoints of the elongation target: sweeps between random heights, sometimes holds.
     ``low_first``: the first sweep goes down to the bottom of the range (a test run that covers
-    the short elongations, where the lighting changes)."""
+    the short elongations, where the lighting changes), drawn from this generator of its own,
+    so that the waypoints after it are those of the track without it."""
     pts = [(t0, (z0,))]
     t, z = t0, z0
-    if low_first:
-        t += float(rng.uniform(*seg))
-        z = Z_MIN_M + float(rng.uniform(0.0, 0.004))
+    if low_first is not None:
+        t += float(low_first.uniform(*seg))
+        z = Z_MIN_M + float(low_first.uniform(0.0, 0.004))
         pts.append((t, (z,)))
     while t < t1:
         dur = float(rng.uniform(*seg))
@@ -183,7 +184,8 @@ class Scenario:
             self._lat = Track(pts)
         elif name == 'lateral':
             self._z = Track(_elongation_track(rng, 0.0, duration_s, 0.04, (2.5, 6.0),
-                                              hold_p=0.15, low_first=True))
+                                              hold_p=0.15, low_first=np.random.default_rng(
+                                                  [self.seed, SCENARIOS.index(name), 1])))
             pts, self._grips = _lateral_track(rng, UNDISTURBED_S, duration_s, episodes=False)
             self._lat = Track(pts)
         self._grip_starts = [g[0] for g in self._grips]

@@ -11,13 +11,14 @@ from inflasense_sim.camera_model import FisheyeRenderer, state_for
 
 @pytest.fixture(scope='module')
 def clean() -> FisheyeRenderer:
-    """Noise-free, uncompressed: the expected image."""
-    return FisheyeRenderer(noise=False, jpeg_quality=0)
+    """Noise-free, uncompressed: the expected image; the camera unturned in its seat (u along
+    +x), which the geometry checks below are written for."""
+    return FisheyeRenderer(noise=False, jpeg_quality=0, mount_yaw_rad=0.0)
 
 
 @pytest.fixture(scope='module')
 def noisy() -> FisheyeRenderer:
-    return FisheyeRenderer(seed=3)
+    return FisheyeRenderer(seed=3, mount_yaw_rad=0.0)
 
 
 def ring_radii(img: np.ndarray, cx: float = 319.5, cy: float = 239.5) -> list[float]:
@@ -53,7 +54,8 @@ def test_rings_shrink_as_the_actuator_elongates(clean):
     # they follow the projection of the painted lid ring (r = 20 mm on the lid)
     st = state_for(0.055)
     lid = st.layers[-1]
-    expect = clean.project(np.array([[cm.pattern.LID_RING_RADIUS_M, 0.0, lid.z]]))[0, 0] - 319.5
+    expect = float(np.hypot(*(clean.project(np.array([[cm.pattern.LID_RING_RADIUS_M, 0.0,
+                                                        lid.z]]))[0] - [319.5, 239.5])))
     radii = ring_radii(clean.render(st))
     assert min(abs(r - expect) for r in radii) < 4.0, (expect, radii)
 
@@ -123,7 +125,9 @@ def test_camera_info_matches_cv2_fisheye_projection(clean):
     pts = np.stack([d * np.sin(theta) * np.cos(phi), d * np.sin(theta) * np.sin(phi),
                     d * np.cos(theta)], axis=1)
     ref, _ = cv2.fisheye.projectPoints(pts.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, D)
-    assert np.abs(clean.project(pts) - ref.reshape(-1, 2)).max() < 1e-6
+    # pts are in the camera frame; project() takes inflasense_base points
+    base = pts @ clean.mount_rotation
+    assert np.abs(clean.project(base) - ref.reshape(-1, 2)).max() < 1e-6
     # and the rays the renderer casts for pixels project back onto those pixels
     uv = np.stack([rng.uniform(0, 639, 300), rng.uniform(0, 479, 300)], axis=1)
     rays = clean.pixel_rays(uv)

@@ -95,7 +95,7 @@ def test_the_grip_twists_the_lid_but_not_the_point_of_interest():
 
 @pytest.fixture(scope='module')
 def clean() -> FisheyeRenderer:
-    return FisheyeRenderer(noise=False, jpeg_quality=0)
+    return FisheyeRenderer(noise=False, jpeg_quality=0, mount_yaw_rad=0.0)
 
 
 def _nu(**kw: float) -> tuple[float, ...]:
@@ -154,3 +154,32 @@ def test_turning_the_camera_in_its_seat_turns_the_image(clean):
     b = turned.render(st)[win].astype(np.float64)
     (du, dv), _ = cv2.phaseCorrelate(a, b, han)
     assert abs(du) < 6 and abs(dv - tv) < 6, (du, dv, tv)
+
+
+def test_sim_node_refuses_an_unknown_nuisance_in_one_line():
+    from inflasense_common.errors import ConfigError
+    from inflasense_sim.node import SimConfig
+    SimConfig(nuisances='all,-twist').validate()
+    with pytest.raises(ConfigError, match="parameter 'nuisances' must be all, none or a list"):
+        SimConfig(nuisances='folds,dust').validate()
+
+
+def test_the_fabric_slips_along_the_base_axes_however_the_camera_is_turned():
+    """A slip of the lid's paint along base x looks like the lid moved the other way along x,
+    with the camera turned in its seat or not (the fabric's weft is the base's x)."""
+    import cv2
+    win = (slice(140, 340), slice(220, 420))
+    han = cv2.createHanningWindow((200, 200), cv2.CV_64F)
+
+    def shift(r: FisheyeRenderer, a: SimState, b: SimState) -> np.ndarray:
+        (du, dv), _ = cv2.phaseCorrelate(r.render(a)[win].astype(np.float64),
+                                         r.render(b)[win].astype(np.float64), han)
+        return np.array([du, dv])
+    st = state_for(0.060)
+    moved = state_for(0.060, (-0.003, 0.0))
+    slipped = replace(st, nuisance=_nu(slip3x=0.003))
+    for yaw in (0.0, math.pi / 2):
+        r = FisheyeRenderer(noise=False, jpeg_quality=0, mount_yaw_rad=yaw)
+        by_move, by_slip = shift(r, st, moved), shift(r, st, slipped)
+        assert np.linalg.norm(by_move) > 8, (yaw, by_move)
+        assert np.linalg.norm(by_slip - by_move) < 3, (yaw, by_move, by_slip)
