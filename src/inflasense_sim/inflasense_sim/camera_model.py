@@ -58,10 +58,9 @@ from .state import N_BELLOWS, LayerPose, SimState
 # --- camera [S/D, docs/simulator.md] -------------------------------------------------------------
 #: Kannala-Brandt coefficients of a published ELP 180 deg calibration (1920x1080) [S].
 ELP_D = (-0.079, 0.036, -0.042, 0.014)
-#: The camera's turn in its seat about the actuator axis (rad) [A/D]: the paper does not say how
-#: the image's rectangle lies against the Vicon axes. In the simulator the axis along the image's
-#: short side (rows, v) is estimated worse (docs/simulator.md, "The x/y asymmetry"); at 90 deg
-#: that is inflasense_base x, the paper's worse axis.
+#: The camera's turn in its seat about the actuator axis (rad) [A]: the paper does not say how
+#: the image's rectangle lies against the Vicon axes; at 90 deg the image's columns (u) run
+#: along inflasense_base +y and its rows (v) along -x (docs/simulator.md, "The x/y asymmetry").
 MOUNT_YAW_RAD = float(np.pi / 2)
 #: Focal length (px) at 640x480 [D, docs/simulator.md: fx ~ 568 px at 1920x1080 scaled].
 ELP_F_PX_640 = 250.0
