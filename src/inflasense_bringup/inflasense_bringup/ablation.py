@@ -117,6 +117,13 @@ def shares(results: Sequence[dict[str, Any]]) -> dict[str, dict[str, float | Non
     return out
 
 
+def _share_cell(name: str, sh: dict[str, dict[str, float | None]]) -> str:
+    """``x / y / z`` shares (%) of a ``-NAME`` variant, empty for the others."""
+    if not (name.startswith('-') and name[1:] in sh):
+        return ''
+    return ' / '.join('-' if v is None else f'{v:.0f}' for v in sh[name[1:]].values())
+
+
 def table(results: Sequence[dict[str, Any]]) -> str:
     """The printed table: RMSE per axis, x/y, and the shares."""
     sh = shares(results)
@@ -126,11 +133,8 @@ def table(results: Sequence[dict[str, Any]]) -> str:
         rm = r['rmse_mm']
         ratio = rm['x'] / rm['y'] if rm['y'] > 0 else math.nan
         name = r['variant']
-        extra = ''
-        if name.startswith('-') and name[1:] in sh:
-            extra = ' / '.join('-' if v is None else f'{v:.0f}' for v in sh[name[1:]].values())
         lines.append(f'{name:24s} {rm["x"]:6.2f} {rm["y"]:6.2f} {rm["z"]:6.2f} {ratio:5.2f}   '
-                     f'{extra}')
+                     f'{_share_cell(name, sh)}')
     return '\n'.join(lines)
 
 
@@ -159,11 +163,9 @@ def markdown(results: Sequence[dict[str, Any]], frames: int, test_frames: int, s
         rm = r['rmse_mm']
         lo, hi = r.get('rmse_below_20mm_mm'), r['rmse_from_20mm_mm']
         name = r['variant']
-        share = ''
-        if name.startswith('-') and name[1:] in sh:
-            share = ' / '.join('-' if v is None else f'{v:.0f}' for v in sh[name[1:]].values())
         lines.append(f'| {name} | {rm["x"]:.2f} | {rm["y"]:.2f} | {rm["z"]:.2f} | '
-                     f'{rm["x"] / rm["y"]:.2f} | {_trio(lo)} | {_trio(hi)} | {share} |')
+                     f'{rm["x"] / rm["y"]:.2f} | {_trio(lo)} | {_trio(hi)} | '
+                     f'{_share_cell(name, sh)} |')
     n_low = {r['frames_below_20mm'] for r in results}
     lines += ['', f'Test frames below 20 mm elongation: {", ".join(map(str, sorted(n_low)))}.',
               '']

@@ -192,8 +192,8 @@ class LockstepReporter:
         """A message-driven participant handled the message stamped ``stamp_ns``.
 
         It reports once it is half its state lead past its last report (every message with no
-        lead): the simulator's bound then trails the truth by at most half the lead, and the
-        reports cost their readers less (mocap handles 200 states a sim second).
+        lead): the simulator's bound then lags the last message handled by at most half the
+        lead, and the reports cost their readers less (mocap handles 200 states a sim second).
         """
         step = self._state_lead // 2 if self._state_lead > 0 else 0
         if stamp_ns + 1 > self.next_ns + step or (self.next_ns == 0 and stamp_ns >= 0):

@@ -13,7 +13,6 @@ hang that only SIGKILL ends.
 """
 from __future__ import annotations
 
-import io
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -192,7 +191,7 @@ def _teardown(node: Any, shutdown: Callable[[], Any]) -> None:
         sys.stderr.flush()
         faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT_S, exit=True, file=sys.stderr)
         armed = True
-    except (ValueError, OSError, AttributeError, io.UnsupportedOperation):
+    except (ValueError, OSError, AttributeError):   # io.UnsupportedOperation is both
         armed = False                   # no stderr file descriptor: no watchdog
     try:
         try:
