@@ -105,6 +105,7 @@ def test_same_arguments_same_content_whatever_the_workers(tmp_path):
 
 def test_nuisances_switch_and_are_recorded(tmp_path):
     from inflasense_sim.dataset import made_by_this_simulator
+    from inflasense_sim.nuisance import LED_GAIN
     from inflasense_sim.state import N_BELLOWS, SimState
     gen = {}
     for name in ('all', 'none', 'all,-led'):
@@ -117,12 +118,13 @@ def test_nuisances_switch_and_are_recorded(tmp_path):
                          for st in SimState.batch_from_array(
                              deserialize(m.data, m.msgtype).data)]
         assert meta['nuisances'] == {'all': 'all', 'none': 'none',
-                                     'all,-led': 'folds,twist,mount'}[name]
+                                     'all,-led': 'folds,twist,mount,press'}[name]
         assert not made_by_this_simulator(out)      # a stand-in camera: not the simulator's
     assert all(not any(v) for v in gen['none'])
-    assert all(v[-1] != 0.0 for v in gen['all'])                    # the LED level
-    assert all(v[-1] == 0.0 for v in gen['all,-led'])
     k = N_BELLOWS * 4
+    led = k + LED_GAIN
+    assert all(v[led] != 0.0 for v in gen['all'])                   # the LED level
+    assert all(v[led] == 0.0 for v in gen['all,-led'])
     assert [v[:k] for v in gen['all,-led']] == [v[:k] for v in gen['all']]   # same folds
     real = tmp_path / 'real'
     generate(real, GenerateSpec('collect', 2, seed=4), workers=0, progress=False)

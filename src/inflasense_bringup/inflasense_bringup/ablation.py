@@ -48,7 +48,7 @@ def variants(asymmetry: bool = False) -> list[Variant]:
     if asymmetry:
         from inflasense_sim.camera_model import ELP_F_PX_640, MOUNT_YAW_RAD
         out += [Variant('camera turned 90 deg',
-                        renderer={'mount_yaw_rad': MOUNT_YAW_RAD - math.pi / 2}),
+                        renderer={'mount_yaw_rad': MOUNT_YAW_RAD + math.pi / 2}),
                 Variant('square image', renderer={'width': 480, 'height': 480,
                                                   'f_px': ELP_F_PX_640}),
                 Variant('another pattern', renderer={'pattern_seed': 7}),

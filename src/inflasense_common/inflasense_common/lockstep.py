@@ -49,6 +49,7 @@ the real rig's capture-to-valve latency does. The simulator's side of the rule i
 """
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 import time
@@ -353,6 +354,70 @@ class StepGrid:
             out.append(self.next_ns)
             self.next_ns += self.period_ns
         return out
+
+
+class StampQueue:
+    """Sim time: inputs kept by their stamps and taken when the step of their instant runs.
+
+    Messages of different senders come in any order; the queue stays sorted by stamp (an
+    input that arrives out of order goes to its place; equal stamps keep their arrival order).
+    """
+
+    def __init__(self) -> None:
+        self._q: deque[tuple[int, Any]] = deque()
+
+    def push(self, stamp_ns: int, value: Any) -> None:
+        q = self._q
+        if q and q[-1][0] > stamp_ns:
+            i = bisect.bisect_right([e[0] for e in q], stamp_ns)
+            q.insert(i, (stamp_ns, value))
+        else:
+            q.append((stamp_ns, value))
+
+    def take(self, u_ns: int) -> list[tuple[int, Any]]:
+        """The ``(stamp, value)`` pairs stamped at or before ``u_ns``, oldest first."""
+        out = []
+        q = self._q
+        while q and q[0][0] <= u_ns:
+            out.append(q.popleft())
+        return out
+
+    def __len__(self) -> int:
+        return len(self._q)
+
+
+class PendingSteps:
+    """Sim time: the step instants that /clock has passed and that wait for their inputs.
+
+    Each instant gets a wall-clock deadline when it becomes due (``wait_s`` later); a node
+    whose inputs do not come by then steps without them (``overdue``) rather than stop the
+    whole lockstep.
+    """
+
+    def __init__(self, period_ns: int, wait_s: float) -> None:
+        self._grid = StepGrid(period_ns)
+        self._wait_s = float(wait_s)
+        self._q: deque[tuple[int, float]] = deque()
+
+    def add_due(self, now_ns: int) -> None:
+        """Queue the step instants up to ``now_ns`` not queued before."""
+        deadline = time.monotonic() + self._wait_s
+        self._q.extend((t, deadline) for t in self._grid.due(now_ns))
+
+    @property
+    def head_ns(self) -> int | None:
+        """The oldest waiting instant (None: none waits)."""
+        return self._q[0][0] if self._q else None
+
+    def pop(self) -> int:
+        return self._q.popleft()[0]
+
+    def overdue(self) -> bool:
+        """The oldest waiting instant has passed its deadline."""
+        return bool(self._q) and time.monotonic() > self._q[0][1]
+
+    def __bool__(self) -> bool:
+        return bool(self._q)
 
 
 class LockstepGate:

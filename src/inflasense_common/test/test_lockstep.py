@@ -1,6 +1,7 @@
 """The lockstep rule of the simulator: how far the plant and /clock may go given the reports."""
 from __future__ import annotations
 
+import time
 from types import SimpleNamespace
 
 import pytest
@@ -9,7 +10,9 @@ from inflasense_common.lockstep import (
     LEFT_NS,
     NO_LEAD,
     LockstepBarrier,
+    PendingSteps,
     Progress,
+    StampQueue,
     parse_report,
 )
 
@@ -143,3 +146,32 @@ def test_a_gate_steps_once_the_commands_meant_for_the_instant_came_with_their_re
     on_report(_report('camera_node', 0, -1))                    # no clock lead: ignored
     assert gate.allows(t + 10 * MS)
     assert on_sim_time(t) and not on_sim_time(1_797_000_000 * 10 ** 9) and not on_sim_time(0)
+
+
+def test_stamp_queue_hands_out_inputs_in_stamp_order_up_to_the_step():
+    q = StampQueue()
+    for stamp, v in ((30, 'c'), (10, 'a'), (20, 'b'), (20, 'b2'), (50, 'e')):
+        q.push(stamp, v)
+    assert q.take(5) == []
+    assert q.take(20) == [(10, 'a'), (20, 'b'), (20, 'b2')]
+    q.push(40, 'd')          # late but before the next step
+    assert q.take(45) == [(30, 'c'), (40, 'd')]
+    assert len(q) == 1 and q.take(10**9) == [(50, 'e')] and len(q) == 0
+
+
+def test_pending_steps_queue_every_instant_once_and_fall_due_after_the_wait():
+    p = PendingSteps(10 * MS, wait_s=0.05)
+    assert not p and p.head_ns is None and not p.overdue()
+    p.add_due(T0 + 25 * MS)            # the grid starts at the first multiple up to now
+    p.add_due(T0 + 25 * MS)            # nothing twice
+    p.add_due(T0 + 40 * MS)            # a skipped /clock tick loses no step
+    got = []
+    while p:
+        got.append(p.pop())
+    assert got == [T0 + 20 * MS, T0 + 30 * MS, T0 + 40 * MS]
+    p.add_due(T0 + 50 * MS)
+    assert p.head_ns == T0 + 50 * MS and not p.overdue()
+    deadline = time.monotonic() + 5.0
+    while not p.overdue() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert p.overdue()

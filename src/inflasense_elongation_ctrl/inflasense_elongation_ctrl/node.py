@@ -17,7 +17,6 @@ out.
 from __future__ import annotations
 
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,8 +27,9 @@ from inflasense_common.diagnostics import OK, WARN, Diagnostics, RateCounter
 from inflasense_common.lockstep import (
     LockstepGate,
     LockstepReporter,
+    PendingSteps,
+    StampQueue,
     StepClock,
-    StepGrid,
     on_sim_time,
 )
 from inflasense_common.node_main import run_node
@@ -154,12 +154,11 @@ class ElongationNode(Node):
         self.clock = StepClock(self)
         self._period_ns = int(round(1e9 / self.cfg.rate_hz))
         # sim time: inputs by stamp, applied when the step of their instant runs
-        self._setpoints: deque[tuple[int, float]] = deque()
-        self._feedback: deque[tuple[int, float]] = deque()
+        self._setpoints = StampQueue()
+        self._feedback = StampQueue()
         self._fb_newest = -1          # newest feedback stamp received
-        self._pending: deque[tuple[int, float]] = deque()   # steps (instant, wall time due)
+        self._pending = PendingSteps(self._period_ns, self.cfg.lockstep_wait_s)
         self._last_step_ns = -1
-        self._grid = StepGrid(self._period_ns)     # sim time: the step instants
         self.lockstep_timeouts = 0
         self.late_inputs = 0      # inputs meant for a step that had run already
         topic, type_path = FEEDBACK_TOPICS[self.cfg.feedback]
@@ -192,7 +191,7 @@ class ElongationNode(Node):
         stamp = to_ns(msg.header.stamp)
         if stamp <= self._last_step_ns:
             self.late_inputs += 1
-        self._feedback.append((stamp, z))
+        self._feedback.push(stamp, z)
         self._fb_newest = max(self._fb_newest, stamp)
         self._run_ready()
 
@@ -205,7 +204,7 @@ class ElongationNode(Node):
                 stamp = self.clock.now_ns()    # a user's, on the wall clock: at the next step
             elif stamp <= self._last_step_ns:
                 self.late_inputs += 1
-            self._queue_setpoint(stamp, float(msg.point.z))
+            self._setpoints.push(stamp, float(msg.point.z))
             return
         self._take_setpoint(float(msg.point.z))
 
@@ -219,23 +218,21 @@ class ElongationNode(Node):
         if not self.clock.sim:
             self._step(self.clock.now_s(), None)
             return
-        for t_ns in self._grid.due(self.clock.now_ns()):
-            self._pending.append((t_ns, time.monotonic() + self.cfg.lockstep_wait_s))
+        self._pending.add_due(self.clock.now_ns())
         self._run_ready()
 
     def _run_ready(self, force: bool = False) -> None:
         """Sim time: run the pending steps whose feedback has come (all of them with force)."""
-        while self._pending and (force or (self._fb_newest >= self._pending[0][0]
-                                           and self._gate.allows(self._pending[0][0]))):
-            t_ns, _ = self._pending.popleft()
+        while self._pending and (force or (self._fb_newest >= self._pending.head_ns
+                                           and self._gate.allows(self._pending.head_ns))):
+            t_ns = self._pending.pop()
             self._last_step_ns = t_ns
             for stamp, value in self._gate.take(SETPOINT_KEY, t_ns):
                 if value:
-                    self._queue_setpoint(stamp, float(value))
-            while self._setpoints and self._setpoints[0][0] <= t_ns:
-                self._take_setpoint(self._setpoints.popleft()[1])
-            while self._feedback and self._feedback[0][0] <= t_ns:
-                stamp, z = self._feedback.popleft()
+                    self._setpoints.push(stamp, float(value))
+            for _, z in self._setpoints.take(t_ns):
+                self._take_setpoint(z)
+            for stamp, z in self._feedback.take(t_ns):
                 if self.ctrl.feedback(self.clock.stamp_s(stamp), z):
                     self._fb_rate.tick()
             p = self._step(self.clock.stamp_s(t_ns), t_ns + self._period_ns)
@@ -244,20 +241,14 @@ class ElongationNode(Node):
             force = False
 
     def _check_wait(self) -> None:
-        if self._pending and time.monotonic() > self._pending[0][1]:
+        if self._pending.overdue():
             self.lockstep_timeouts += 1
             self.get_logger().warning(
                 f'no {self.cfg.feedback} feedback or setpoints for sim time '
-                f'{self.clock.stamp_s(self._pending[0][0]):.3f} s after '
+                f'{self.clock.stamp_s(self._pending.head_ns):.3f} s after '
                 f'{self.cfg.lockstep_wait_s:g} s: stepping without them',
                 throttle_duration_sec=5.0)
             self._run_ready(force=True)
-
-    def _queue_setpoint(self, stamp: int, z: float) -> None:
-        """Sim time: keep a setpoint for the step of its instant (the queue stays in order)."""
-        self._setpoints.append((stamp, z))
-        if len(self._setpoints) > 1 and self._setpoints[-2][0] > stamp:
-            self._setpoints = deque(sorted(self._setpoints, key=lambda e: e[0]))
 
     def _step(self, t: float, effective_ns: int | None) -> float | None:
         """One control step at ``t``; the answer (gauge Pa, None: none) is stamped

@@ -15,8 +15,6 @@ an instant whose duty is undecided.
 from __future__ import annotations
 
 import threading
-import time
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,8 +27,9 @@ from inflasense_common.diagnostics import ERROR, OK, WARN, Diagnostics, RateCoun
 from inflasense_common.lockstep import (
     LockstepGate,
     LockstepReporter,
+    PendingSteps,
+    StampQueue,
     StepClock,
-    StepGrid,
     on_sim_time,
 )
 from inflasense_common.node_main import run_node
@@ -170,9 +169,8 @@ class PressureNode(Node):
         self.loop = PressureLoop(self.cfg.loop_params())
         self.clock = StepClock(self)
         self._period_ns = int(round(1e9 / self.cfg.rate_hz))
-        self._queued: deque[tuple[int, float]] = deque()   # sim time: setpoints by stamp
-        self._grid = StepGrid(self._period_ns)              # sim time: the step instants
-        self._pending: deque[tuple[int, float]] = deque()   # sim time: (step, wall deadline)
+        self._setpoints = StampQueue()        # sim time: setpoints (gauge Pa) by stamp
+        self._pending = PendingSteps(self._period_ns, self.cfg.lockstep_wait_s)
         self.lockstep_timeouts = 0
         self.backend = create_backend(
             self, BACKENDS, self.cfg,
@@ -222,7 +220,7 @@ class PressureNode(Node):
                 return       # a participant's: its reports carry it (see _run_ready)
             if not on_sim_time(stamp):
                 stamp = self.clock.now_ns()    # a user's, on the wall clock: at the next step
-            self._queue(stamp, msg.fluid_pressure - P_ATM_PA)
+            self._setpoints.push(stamp, msg.fluid_pressure - P_ATM_PA)
             return
         self._take_setpoint(self.clock.now_s(), msg.fluid_pressure - P_ATM_PA)
 
@@ -239,37 +237,29 @@ class PressureNode(Node):
         if not self.clock.sim:
             self._step(self.clock.now_s(), None)
             return
-        deadline = time.monotonic() + self.cfg.lockstep_wait_s
-        self._pending.extend((t, deadline) for t in self._grid.due(self.clock.now_ns()))
+        self._pending.add_due(self.clock.now_ns())
         self._run_ready()
 
     def _run_ready(self, force: bool = False) -> None:
         """Sim time: the pending steps whose setpoints have come (the gate), in order."""
-        while self._pending and (force or (self._gate.allows(self._pending[0][0])
-                                           and self._has_state(self._pending[0][0]))):
-            t_ns, _ = self._pending.popleft()
+        while self._pending and (force or (self._gate.allows(self._pending.head_ns)
+                                           and self._has_state(self._pending.head_ns))):
+            t_ns = self._pending.pop()
             force = False
             for stamp, value in self._gate.take(SETPOINT_KEY, t_ns):
                 if value:
-                    self._queue(stamp, float(value) - P_ATM_PA)
-            while self._queued and self._queued[0][0] <= t_ns:
-                stamp, p = self._queued.popleft()
+                    self._setpoints.push(stamp, float(value) - P_ATM_PA)
+            for stamp, p in self._setpoints.take(t_ns):
                 self._take_setpoint(self.clock.stamp_s(stamp), p)
             inlet, outlet = self._step(self.clock.stamp_s(t_ns), t_ns)
             self.lockstep.report(t_ns + self._period_ns, valve_duty=f'{inlet!r},{outlet!r}')
 
-    def _queue(self, stamp: int, p_gauge_pa: float) -> None:
-        """Sim time: keep a setpoint for the step of its instant (the queue stays in order)."""
-        self._queued.append((stamp, p_gauge_pa))
-        if len(self._queued) > 1 and self._queued[-2][0] > stamp:
-            self._queued = deque(sorted(self._queued, key=lambda e: e[0]))
-
     def _check_wait(self) -> None:
-        if self._pending and time.monotonic() > self._pending[0][1]:
+        if self._pending.overdue():
             self.lockstep_timeouts += 1
             self.get_logger().warning(
                 f'no answer of the controller for sim time '
-                f'{self.clock.stamp_s(self._pending[0][0]):.3f} s after '
+                f'{self.clock.stamp_s(self._pending.head_ns):.3f} s after '
                 f'{self.cfg.lockstep_wait_s:g} s: stepping without it', throttle_duration_sec=5.0)
             self._run_ready(force=True)
 

@@ -52,16 +52,17 @@ import cv2
 import numpy as np
 
 from . import pattern
-from .nuisance import SHEET_FIELDS
+from .nuisance import LED_GAIN, LID_PRESS, LID_TWIST, SHEET_FIELDS
 from .state import N_BELLOWS, LayerPose, SimState
 
 # --- camera [S/D, docs/simulator.md] -------------------------------------------------------------
 #: Kannala-Brandt coefficients of a published ELP 180 deg calibration (1920x1080) [S].
 ELP_D = (-0.079, 0.036, -0.042, 0.014)
 #: The camera's turn in its seat about the actuator axis (rad) [A]: the paper does not say how
-#: the image's rectangle lies against the Vicon axes; at 90 deg the image's columns (u) run
-#: along inflasense_base +y and its rows (v) along -x (docs/simulator.md, "The x/y asymmetry").
-MOUNT_YAW_RAD = float(np.pi / 2)
+#: the image's rectangle lies against the Vicon axes; at 0 the image's long side (u) runs
+#: along inflasense_base +x and its short side (v) along +y (docs/simulator.md, "The x/y
+#: asymmetry"); at 90 deg u runs along +y and v along -x.
+MOUNT_YAW_RAD = 0.0
 #: Focal length (px) at 640x480 [D, docs/simulator.md: fx ~ 568 px at 1920x1080 scaled].
 ELP_F_PX_640 = 250.0
 #: Half field of view (rad) [S: 180 deg fisheye].
@@ -206,7 +207,7 @@ def _atlas(pattern_seed: int, mm_per_px: float) -> tuple[np.ndarray, tuple, tupl
 
 def _nuisance_parts(state: SimState) -> tuple[np.ndarray, np.ndarray]:
     """The state's nuisances: per sheet (slip x, y, twist, wrinkle depth) and the rest (the
-    camera seat dx, dy, tilt_x, tilt_y, the lid twist, the LED level - 1)."""
+    camera seat dx, dy, tilt_x, tilt_y, the lid twist, the LED level - 1, the grip's push)."""
     nu = np.asarray(state.nuisance, dtype=np.float64)
     k = N_BELLOWS * SHEET_FIELDS
     return nu[:k].reshape(N_BELLOWS, SHEET_FIELDS), nu[k:]
@@ -353,7 +354,11 @@ class FisheyeRenderer:
             z = max(lay.z, z_prev + MIN_LAYER_Z_M, MIN_LAYER_Z_M * (i + 1))
             rc = 0.0 if lid else self.cutout_r
             slant = self.outer_r - rc
-            drop = min(max(z - z_prev, 0.0) / 2.0 * (1.0 + sheets[i, 3]), 0.95 * slant)
+            # the grip's push moves the lid's centre, not its rim: the lid's cone deepens
+            press = seat[LID_PRESS] if lid else 0.0
+            drop = min(max(z - press - z_prev, 0.0) / 2.0 * (1.0 + sheets[i, 3]) + press,
+                       0.95 * slant)
+            drop = max(drop, 0.0)
             sin_a = drop / slant
             cos_a = float(np.sqrt(1.0 - sin_a * sin_a))
             R = R_cam @ rotation(lay.tilt_x, lay.tilt_y)
@@ -505,12 +510,12 @@ class FisheyeRenderer:
         lms = self._light_maps(geoms)
         n = len(geoms)
         sheets, seat = _nuisance_parts(state)
-        flicker *= 1.0 + seat[5]                      # the LEDs' level
+        flicker *= 1.0 + seat[LED_GAIN]               # the LEDs' level
         # the fabric's slip on each sheet (in the sheet's own frame, whose axes are the base's
         # for an untilted layer however the camera is turned), and the grip's twist shared out
         # along the stack
         jit = sheets[:n, :3].copy()
-        jit[:, 2] += seat[4] * (np.arange(n) + 1.0) / n
+        jit[:, 2] += seat[LID_TWIST] * (np.arange(n) + 1.0) / n
         if rng is not None:
             jit += rng.standard_normal((n, 3)) * [FLUTTER_SHIFT_M, FLUTTER_SHIFT_M,
                                                   FLUTTER_TWIST_RAD]

@@ -24,6 +24,13 @@ one leaves the others' realisations unchanged. Tags as in docs/simulator.md: [S]
 * ``mount``: the camera sits in its printed seat with a little play; a firm push of the grip
   (or the hand taking hold of the actuator) can reseat it somewhere else in that play. The
   camera and its LED ring then sit shifted and tilted in ``inflasense_base`` (the flange).
+* ``press``: the hand holding the grip also pushes and lifts it along the axis. The lid is a
+  fabric membrane under a few hundred Pa, so its centre, where the grip (and the point of
+  interest) is glued, gives way by a few mm while its rim stays: the lid's cone deepens or
+  flattens under the grip. An OU process in time while the hand holds the grip, springing back
+  when it lets go. The truth's lid centre and point of interest carry it (so does the ToF's
+  tape on the lid centre); the camera sees it only as the lid's paint around the centre
+  sinking or rising.
 * ``led``: the LEDs' output (and so the fixed exposure's brightness) drifts: a warm-up over the
   first minutes (junction temperature, a few % of flux) and a slow wander, plus the session's
   own level (another day, another supply voltage).
@@ -38,11 +45,13 @@ import numpy as np
 
 from inflasense_common.errors import ConfigError
 
-NUISANCES = ('folds', 'twist', 'mount', 'led')
+NUISANCES = ('folds', 'twist', 'mount', 'led', 'press')
 #: values per sheet: slip x, slip y (m), slip twist (rad), relative wrinkle depth
 SHEET_FIELDS = 4
-#: camera seat: dx, dy (m), tilt_x, tilt_y (rad); then the lid twist (rad), the LED gain
-EXTRA_FIELDS = 6
+#: camera seat: dx, dy (m), tilt_x, tilt_y (rad); then the lid twist (rad), the LED gain - 1,
+#: the grip's push on the lid centre along the axis (m); the offsets of the last three:
+EXTRA_FIELDS = 7
+LID_TWIST, LED_GAIN, LID_PRESS = 4, 5, 6
 
 
 class NuisanceError(ConfigError):
@@ -95,10 +104,10 @@ class NuisanceParams:
     enabled: frozenset[str] = field(default_factory=lambda: frozenset(NUISANCES))
     #: in-plane slip of the paint on a fully slack sheet, 1 sigma, the geometric mean of the
     #: two axes (m) [D: 0.5-3 mm]
-    fold_shift_m: float = 0.0021
+    fold_shift_m: float = 0.0018
     #: woven fabric is orthotropic: the slip along the weft (inflasense_base x) over the slip
-    #: along the warp (y); ``fold_shift_m`` is their geometric mean [D/A: 1-5]
-    fold_weft_ratio: float = 5.0
+    #: along the warp (y); ``fold_shift_m`` is their geometric mean [D/A: 1-10]
+    fold_weft_ratio: float = 10.0
     #: twist of the paint on a fully slack sheet, 1 sigma (rad) [A: 0.5-3 deg]
     fold_twist_rad: float = math.radians(1.5)
     #: relative change of the cone's wrinkle depth on a fully slack sheet, 1 sigma [D: 5-30 %]
@@ -117,11 +126,17 @@ class NuisanceParams:
     mount_reseat_p: float = 0.5       # [A] chance that such a push reseats it
     #: LED flux drop after warm-up (relative) and its time constant [S/A: white LEDs lose
     #: ~0.2-0.5 %/K; ~10 K of self-heating gives 2-5 %]
-    led_warm_drop: float = 0.04
+    led_warm_drop: float = 0.028
     led_warm_tau_s: float = 180.0
-    led_session_sigma: float = 0.06   # [D] another session's level, 1 sigma (1-6 %)
+    led_session_sigma: float = 0.042  # [D] another session's level, 1 sigma (1-6 %)
     led_wander: float = 0.01          # [A] slow wander, 1 sigma
     led_wander_tau_s: float = 60.0
+    #: the lid centre's give under the hand's push or lift along the axis while it holds the
+    #: grip, 1 sigma (m) [A: 0.5-3 mm; a membrane of 70 mm radius at 100-500 Pa gives
+    #: 20-100 N/m to a load at its centre, and a hand steadying a grip loads it by ~0.1 N]
+    press_m: float = 0.0015
+    press_tau_s: float = 2.0          # [A] how fast the hand's push wanders
+    press_release_s: float = 0.3      # [A] the membrane's return after letting go
 
 
 class NuisanceProcess:
@@ -150,6 +165,7 @@ class NuisanceProcess:
         self._last_h: list[float] | None = None
         self._last_xy: list[tuple[float, float]] = []
         self._twist = 0.0
+        self._press = 0.0
         self._seat = self._draw_seat()
         self._session = self.p.led_session_sigma * float(self._rng['led'].standard_normal())
         self._wander = self.p.led_wander * float(self._rng['led'].standard_normal())
@@ -201,6 +217,13 @@ class NuisanceProcess:
             self._twist = a * self._twist + math.sqrt(1.0 - a * a) * p.twist_rad * xi
         else:
             self._twist *= math.exp(-dt / p.twist_release_s)
+        # press: the same while the hand holds the grip, along the axis
+        xi = float(self._rng['press'].standard_normal())
+        if grip:
+            a = math.exp(-dt / p.press_tau_s)
+            self._press = a * self._press + math.sqrt(1.0 - a * a) * p.press_m * xi
+        else:
+            self._press *= math.exp(-dt / p.press_release_s)
         # mount: the hand taking hold, or a firm push, can reseat the camera
         r = self._rng['mount']
         push = grip and math.hypot(*grip_xy) > p.mount_push_m
@@ -230,10 +253,12 @@ class NuisanceProcess:
         if self.on('mount'):
             out[k:k + 4] = self._seat
         if self.on('twist'):
-            out[k + 4] = self._twist
+            out[k + LID_TWIST] = self._twist
         if self.on('led'):
             warm = p.led_warm_drop * (1.0 - math.exp(-self._t / p.led_warm_tau_s))
-            out[k + 5] = (1.0 + self._session) * (1.0 - warm) * (1.0 + self._wander) - 1.0
+            out[k + LED_GAIN] = (1.0 + self._session) * (1.0 - warm) * (1.0 + self._wander) - 1.0
+        if self.on('press'):
+            out[k + LID_PRESS] = self._press
         return tuple(out)
 
 
@@ -242,5 +267,6 @@ def size(n_sheets: int) -> int:
     return n_sheets * SHEET_FIELDS + EXTRA_FIELDS
 
 
-__all__ = ['EXTRA_FIELDS', 'NUISANCES', 'SHEET_FIELDS', 'NuisanceError', 'NuisanceParams',
-           'NuisanceProcess', 'describe', 'parse_nuisances', 'size']
+__all__ = ['EXTRA_FIELDS', 'LED_GAIN', 'LID_PRESS', 'LID_TWIST', 'NUISANCES', 'SHEET_FIELDS',
+           'NuisanceError', 'NuisanceParams', 'NuisanceProcess', 'describe', 'parse_nuisances',
+           'size']

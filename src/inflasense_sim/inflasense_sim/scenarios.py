@@ -26,7 +26,7 @@ import numpy as np
 from inflasense_common.errors import ConfigError
 
 from . import pattern
-from .nuisance import NuisanceParams, NuisanceProcess
+from .nuisance import LID_PRESS, LID_TWIST, SHEET_FIELDS, NuisanceParams, NuisanceProcess
 from .plant import HandInput, Plant, PlantParams
 from .state import N_BELLOWS, SimState
 
@@ -299,14 +299,19 @@ class Simulation:
 
 
 def with_nuisance(st: SimState, nu: tuple[float, ...]) -> SimState:
-    """``st`` (a plant state) with the nuisance vector ``nu``; the grip's twist turns the lid
-    about its own axis (the marker frame with it; the point of interest is on the axis)."""
-    twist = nu[-2]
-    quat = st.quat
+    """``st`` (a plant state) with the nuisance vector ``nu``: the grip's twist turns the lid
+    about its own axis (the marker frame with it; the point of interest is on the axis); the
+    grip's push moves the lid's centre and the point of interest along the axis."""
+    k = N_BELLOWS * SHEET_FIELDS
+    twist, press = nu[k + LID_TWIST], nu[k + LID_PRESS]
+    quat, poi, layers = st.quat, st.poi, st.layers
     if twist:
         h = 0.5 * twist
         quat = _quat_mul(quat, (0.0, 0.0, math.sin(h), math.cos(h)))
-    return replace(st, quat=quat, nuisance=tuple(nu))
+    if press:
+        poi = (poi[0], poi[1], poi[2] + press)
+        layers = (*layers[:-1], replace(layers[-1], z=layers[-1].z + press))
+    return replace(st, quat=quat, poi=poi, layers=layers, nuisance=tuple(nu))
 
 
 def _quat_mul(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float, float]:

@@ -16,7 +16,7 @@ import numpy as np
 from . import nuisance as _nuisance
 
 N_BELLOWS = 4
-STATE_LABEL = 'inflasense_sim_state_v2'
+STATE_LABEL = 'inflasense_sim_state_v3'
 _LAYER_FIELDS = 5   # x, y, z, tilt_x, tilt_y
 #: states per /sim/state message (sim_node's default ``state_batch``; generate writes the same)
 STATE_BATCH = 2

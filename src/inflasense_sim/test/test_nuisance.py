@@ -10,6 +10,7 @@ import pytest
 
 from inflasense_sim.camera_model import FisheyeRenderer, state_for
 from inflasense_sim.nuisance import (
+    LID_PRESS,
     NUISANCES,
     SHEET_FIELDS,
     NuisanceError,
@@ -54,8 +55,9 @@ def test_same_seed_same_nuisances_and_removing_one_leaves_the_others():
     assert np.array_equal(without[:, keep], a[:, keep])           # the rest: untouched
     none = np.array([s.nuisance for s in _run(5, 'none')])
     assert np.all(none == 0.0)
-    # the plant is the same whatever the nuisances: only the camera's view differs
-    assert [s.poi for s in _run(5, 'none')] == [s.poi for s in _run(5, 'all')]
+    # the plant is the same whatever the nuisances: only the camera's view differs, and the
+    # grip's push moves the lid's centre (and the point of interest) off the plant's
+    assert [s.poi for s in _run(5, 'none')] == [s.poi for s in _run(5, 'all,-press')]
 
 
 def test_folds_hold_still_and_differ_after_another_path():
@@ -93,6 +95,21 @@ def test_the_grip_twists_the_lid_but_not_the_point_of_interest():
     assert math.isclose(2 * math.asin(rel_z), tw[i], rel_tol=1e-6, abs_tol=1e-9)
 
 
+def test_the_grip_pushes_the_lid_centre_and_the_point_of_interest_along_the_axis():
+    states = _run(3, 'press', 60.0)
+    plain = _run(3, 'none', 60.0)
+    pr = np.array([s.nuisance[K + LID_PRESS] for s in states])
+    assert 0.0005 < np.abs(pr).max() < 0.01
+    for s, p, d in zip(states, plain, pr, strict=True):
+        assert math.isclose(s.poi[2], p.poi[2] + d, abs_tol=1e-12)
+        assert math.isclose(s.layers[-1].z, p.layers[-1].z + d, abs_tol=1e-12)
+        assert s.poi[:2] == p.poi[:2] and s.layers[:-1] == p.layers[:-1]
+    # only while the hand holds the grip: the undisturbed start of a lateral run has none
+    lat = _run(4, 'press', 25.0, scenario='lateral')
+    assert all(s.nuisance[K + LID_PRESS] == 0.0 for s in lat[:150])
+    assert any(s.nuisance[K + LID_PRESS] != 0.0 for s in lat[200:])
+
+
 @pytest.fixture(scope='module')
 def clean() -> FisheyeRenderer:
     return FisheyeRenderer(noise=False, jpeg_quality=0, mount_yaw_rad=0.0)
@@ -101,7 +118,7 @@ def clean() -> FisheyeRenderer:
 def _nu(**kw: float) -> tuple[float, ...]:
     v = np.zeros(NUISANCE_LEN)
     names = {'dx': K, 'dy': K + 1, 'tilt_x': K + 2, 'tilt_y': K + 3, 'twist': K + 4,
-             'gain': K + 5}
+             'gain': K + 5, 'press': K + LID_PRESS}
     for name, val in kw.items():
         if name.startswith('slip'):              # slip<i>x / slip<i>y / depth<i>
             i = int(name[4])
@@ -135,6 +152,12 @@ def test_slip_wrinkles_and_led_level_change_the_image_as_they_should(clean):
     # the twist turns the paint about the axis: a symmetric ring moves little, the dots do
     tw = clean.render(replace(st, nuisance=_nu(twist=math.radians(3)))).astype(float)
     assert np.abs(tw - base).mean() > 0.3
+    # the grip's push lifts the lid's centre and keeps its rim: the same image as the lid
+    # raised with its cone deepened by as much, not as the whole lid raised
+    up = replace(st, layers=(*st.layers[:-1], replace(st.layers[-1], z=st.layers[-1].z + 0.002)))
+    pressed = clean.render(replace(up, nuisance=_nu(press=0.002))).astype(float)
+    assert np.abs(pressed - base).mean() > 0.1
+    assert np.abs(pressed - base).mean() < np.abs(clean.render(up).astype(float) - base).mean()
 
 
 def test_turning_the_camera_in_its_seat_turns_the_image(clean):
