@@ -92,7 +92,8 @@ class SimConfig:
                        'publishers and subscribers did not change for this long (s, wall)'})
     nuisances: str = field(default='all', metadata={
         'description': "the rig's nuisances (fabric folds, grip twist, camera mount play, LED "
-                       "drift): all | none | a list such as folds,led or all,-mount"})
+                       "drift, the grip's push on the lid): all | none | a list such as "
+                       "folds,led or all,-mount"})
     stall_warn_s: float = field(default=5.0, metadata={
         'description': 'lockstep: warn (naming who it waits for) after this long without '
                        'progress (s, wall)'})

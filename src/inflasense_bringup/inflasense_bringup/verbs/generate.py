@@ -48,7 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='also write preview PNGs of the renderer to DIR')
     parser.add_argument('--nuisances', default='all', metavar='LIST',
                         help="the rig's nuisances: all (default), none, or a list such as "
-                             "folds,led or all,-mount (folds, twist, mount, led)")
+                             "folds,led or all,-mount (folds, twist, mount, led, press)")
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
