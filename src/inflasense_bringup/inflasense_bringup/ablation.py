@@ -8,9 +8,9 @@ run (offline: no replay, the figures are those of the replay). Variants:
 * ``all``: every nuisance; ``none``: none; ``-NAME``: all but that one.
 * with ``asymmetry``: the paper's open question on x vs y, each variant with every nuisance:
   ``camera turned 90 deg`` (the image's rectangle turned against the axes: its long side
-  along x instead of y), ``square image``
-  (480 x 480, the same lens: no rectangle), ``another pattern`` (another stencil layout) and
-  ``isotropic fabric`` (the same fold slip along x and y).
+  along y instead of x), ``square image`` (480 x 480, the same lens: no rectangle),
+  ``another pattern`` (another stencil layout) and ``isotropic fabric`` (the same fold slip
+  along x and y).
 
 The share a nuisance accounts for, per axis, is ``(all^2 - without^2) / (all^2 - none^2)``: the
 part of the error variance the nuisances add that goes away without it (shares need not add up
