@@ -10,7 +10,9 @@ import pytest
 
 from inflasense_sim.camera_model import FisheyeRenderer, state_for
 from inflasense_sim.nuisance import (
+    LED_GAIN,
     LID_PRESS,
+    LID_TWIST,
     NUISANCES,
     SHEET_FIELDS,
     NuisanceError,
@@ -83,7 +85,7 @@ def test_folds_hold_still_and_differ_after_another_path():
 
 def test_the_grip_twists_the_lid_but_not_the_point_of_interest():
     states = _run(3, 'twist', 60.0)
-    tw = np.array([s.nuisance[K + 4] for s in states])
+    tw = np.array([s.nuisance[K + LID_TWIST] for s in states])
     assert np.abs(tw).max() > math.radians(0.5)
     i = int(np.argmax(np.abs(tw)))
     plain = _run(3, 'none', 60.0)[i]
@@ -117,8 +119,8 @@ def clean() -> FisheyeRenderer:
 
 def _nu(**kw: float) -> tuple[float, ...]:
     v = np.zeros(NUISANCE_LEN)
-    names = {'dx': K, 'dy': K + 1, 'tilt_x': K + 2, 'tilt_y': K + 3, 'twist': K + 4,
-             'gain': K + 5, 'press': K + LID_PRESS}
+    names = {'dx': K, 'dy': K + 1, 'tilt_x': K + 2, 'tilt_y': K + 3, 'twist': K + LID_TWIST,
+             'gain': K + LED_GAIN, 'press': K + LID_PRESS}
     for name, val in kw.items():
         if name.startswith('slip'):              # slip<i>x / slip<i>y / depth<i>
             i = int(name[4])
