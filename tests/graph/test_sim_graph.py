@@ -1,5 +1,5 @@
 """sim_node with the sim backends of tof_node, mocap_node and camera_node: every topic they own,
-at its rate."""
+at its rate, and the ground truth of every fabric layer on /mocap/shape."""
 from __future__ import annotations
 
 import math
@@ -22,7 +22,7 @@ def _rate(probe, topic: str, what: float, slack: float, timeout: float = 30.0) -
 
 def test_sim_tof_mocap_publish_the_contract_topics_at_rate(procs, probe, capsys):
     from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import PoseStamped
+    from geometry_msgs.msg import PoseArray, PoseStamped
     from rclpy.qos import QoSProfile
     from sensor_msgs.msg import CameraInfo, FluidPressure, Image, Range
     from std_msgs.msg import Float64MultiArray
@@ -32,7 +32,8 @@ def test_sim_tof_mocap_publish_the_contract_topics_at_rate(procs, probe, capsys)
     from inflasense_sim.state import STATE_LABEL, STATE_LEN, SimState
     for topic, cls in (('/sim/state', Float64MultiArray), ('/sim/pose', PoseStamped),
                        ('/sim/pressure', FluidPressure), ('/tof/range', Range),
-                       ('/mocap/pose', PoseStamped), ('/diagnostics', DiagnosticArray),
+                       ('/mocap/pose', PoseStamped), ('/mocap/shape', PoseArray),
+                       ('/diagnostics', DiagnosticArray),
                        ('/camera/image_raw', Image), ('/camera/camera_info', CameraInfo)):
         # a deep queue: on a loaded machine the probe's own callbacks fall behind, and a keep-last
         # queue of the publisher's depth would drop stamps the assertions below look for
@@ -75,6 +76,24 @@ def test_sim_tof_mocap_publish_the_contract_topics_at_rate(procs, probe, capsys)
     wait_until(lambda: len(matched()) > 50, 20, 'more than 50 mocap poses matched by stamp')
     pairs = matched()
     assert max(abs(a.z - b.z) for a, b in pairs) < 1e-3
+    # /mocap/shape: every layer of the state each mocap frame measured, beside its pose
+    from inflasense_sim.mocap_model import true_shape
+
+    def shapes_matched() -> list:
+        states = {st.t_ns: st for m in probe.messages('/sim/state')
+                  for st in SimState.batch_from_array(m.data)}
+        return [(m, states[to_ns(m.header.stamp)]) for m in probe.messages('/mocap/shape')
+                if to_ns(m.header.stamp) in states]
+    wait_until(lambda: len(shapes_matched()) > 50, 20,
+               'more than 50 /mocap/shape messages matched to /sim/state by stamp')
+    pose_stamps = {to_ns(m.header.stamp) for m in probe.messages('/mocap/pose')}
+    for m, st in shapes_matched():
+        assert len(m.poses) == 4 and m.header.frame_id == 'inflasense_base'
+        t = to_ns(m.header.stamp)
+        assert t in pose_stamps or t > max(pose_stamps)     # each beside its frame's pose
+        for pose, (tp, _) in zip(m.poses, true_shape(st), strict=True):
+            p = pose.position
+            assert max(abs(p.x - tp[0]), abs(p.y - tp[1]), abs(p.z - tp[2])) < 1e-3
     # camera frames are stamped with the state they show: a sim state's stamp
     img = probe.messages('/camera/image_raw')[-1]
     assert to_ns(img.header.stamp) % 1_000_000 == 0 and img.encoding == 'mono8'

@@ -79,6 +79,7 @@ def test_every_frame_of_sim_time_is_estimated_and_stamped_in_sim_time(two_runs):
                                                   for k in range(frames)]
     assert stamps(msgs['/features']) == stamps(msgs['/estimate/position'])
     assert len(msgs['/mocap/pose']) == len(msgs['/sim/pose']) == int(DURATION_S * 200) + 1
+    assert stamps(msgs['/mocap/shape']) == stamps(msgs['/mocap/pose'])    # one beside each pose
     # the bag itself is stamped in sim time (the recorder on /clock)
     end = SIM_EPOCH_NS + int(DURATION_S * 1e9)
     assert all(SIM_EPOCH_NS <= t <= end for ms in msgs.values() for t, _, _ in ms)

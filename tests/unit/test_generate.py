@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -213,3 +214,113 @@ def test_a_generate_worker_does_not_import_scipy():
     tf = base_transform(MocapConfig(base_origin_m=[0.0, 0.0, 0.1]))
     out = tf(MocapSample((0.0, 0.0, 0.15), (0.0, 0.0, 0.0, 1.0), 0, False, 0))
     assert out.position[2] == pytest.approx(0.05)
+
+
+def test_mocap_shape_one_per_mocap_pose_matching_the_sim_state(tmp_path):
+    from inflasense_sim.mocap_model import true_shape
+    spec = GenerateSpec('lateral', frames=12, seed=2)
+    res = generate(tmp_path / 'bag', spec, renderer_factory=StandIn, workers=0, progress=False)
+    msgs = _read(tmp_path / 'bag')
+    poses = [(t, m) for topic, t, m in msgs if topic == '/mocap/pose']
+    shapes = [(t, m) for topic, t, m in msgs if topic == '/mocap/shape']
+    assert len(shapes) == len(poses) == res['counts']['/mocap/shape'] > 100
+    # beside its pose: the same stamps and header, log time = stamp
+    assert [t for t, _ in shapes] == [t for t, _ in poses]
+    for (t, s), (_, p) in zip(shapes, poses, strict=True):
+        assert s.header == p.header and to_ns(s.header.stamp) == t
+    states = {st.t_ns: st for topic, _, m in msgs if topic == '/sim/state'
+              for st in SimState.batch_from_array(m.data)}
+    assert all(t in states for t, _ in shapes)
+    err_m, err_rad = [], []
+    for t, s in shapes:
+        assert len(s.poses) == 4
+        for pose, (tp, tq) in zip(s.poses, true_shape(states[t]), strict=True):
+            p, q = pose.position, pose.orientation
+            err_m.append(np.subtract((p.x, p.y, p.z), tp))
+            d = abs(float(np.dot((q.x, q.y, q.z, q.w), tq)))
+            err_rad.append(2.0 * math.acos(min(1.0, d)))
+    err_m = np.array(err_m)
+    assert np.abs(err_m).max() < 0.8e-3                     # Vicon: static bias + jitter, sub-mm
+    assert 0.02e-3 < np.abs(err_m).mean() < 0.4e-3          # but measured, not the truth itself
+    assert max(err_rad) < 0.003
+    # base up, the lid last and highest
+    assert all(s.poses[0].position.z < s.poses[-1].position.z for _, s in shapes)
+
+
+def test_a_data_set_without_mocap_shape_is_stale(tmp_path):
+    import shutil
+
+    from inflasense_bag.bagio import BagWriter
+    from inflasense_sim.dataset import made_by_this_simulator
+    real = tmp_path / 'real'
+    generate(real, GenerateSpec('collect', 2, seed=4), workers=0, progress=False)
+    assert made_by_this_simulator(real)
+    # the same data set as an older generate wrote it: every topic but /mocap/shape
+    old = tmp_path / 'old'
+    with BagReader(real) as bag, BagWriter(old) as out:
+        for topic, (typ, _) in bag.topics.items():
+            if topic != '/mocap/shape':
+                out.add_topic(topic, typ)
+        for m in bag.messages():
+            if m.topic != '/mocap/shape':
+                out.write(m.topic, m.t_ns, m.data)
+    shutil.copy(real / META_FILE, old / META_FILE)
+    assert not made_by_this_simulator(old)
+    assert made_by_this_simulator(real)
+
+
+def _fields(msgs):
+    """Comparable content (CDR padding bytes are not deterministic): images as bytes, the rest
+    as their fields."""
+    return [(topic, t, image_to_array(m).tobytes() if topic == '/camera/image_raw' else str(m))
+            for topic, t, m in msgs]
+
+
+def test_a_fault_after_the_run_leaves_the_data_set_as_without_one(tmp_path):
+    """With the real camera: no fault, and a fault whose onset is after the last frame, give
+    the same messages (images included)."""
+    spec = GenerateSpec('collect', frames=4, seed=8, rate_hz=2.0)
+    generate(tmp_path / 'none', spec, workers=0, progress=False)
+    base = _fields(_read(tmp_path / 'none'))
+    for fault in ('led_failure', 'smear', 'mount_shift', 'overpush'):
+        late = replace(spec, fault=fault, fault_at_s=spec.duration_s + 1.0)
+        generate(tmp_path / fault, late, workers=0, progress=False)
+        assert _fields(_read(tmp_path / fault)) == base, fault
+        meta = json.loads((tmp_path / fault / META_FILE).read_text())
+        assert meta['fault'] == fault and meta['fault_at_s'] == spec.duration_s + 1.0
+        assert meta['fault_at_ns'] == EPOCH_NS + int(round((spec.duration_s + 1.0) * 1e9))
+    meta = json.loads((tmp_path / 'none' / META_FILE).read_text())
+    assert meta['fault'] == '' and 'fault_at_ns' not in meta
+
+
+def test_a_fault_changes_the_frames_from_its_onset_on(tmp_path):
+    spec = GenerateSpec('collect', frames=6, seed=8, rate_hz=2.0)
+    generate(tmp_path / 'none', spec, workers=0, progress=False)
+    smear = replace(spec, fault='smear', fault_at_s=1.0)
+    generate(tmp_path / 'smear', smear, workers=0, progress=False)
+
+    def frames(path):
+        return [(t, image_to_array(m)) for topic, t, m in _read(path)
+                if topic == '/camera/image_raw']
+    for (t, a), (_, b) in zip(frames(tmp_path / 'none'), frames(tmp_path / 'smear'),
+                              strict=True):
+        if t - EPOCH_NS < 1.0e9:
+            assert np.array_equal(a, b)
+        elif t - EPOCH_NS >= 2.0e9:          # spread: hazed and flat
+            assert b.mean() > a.mean() + 15.0 and b.std() < 0.8 * a.std()
+    meta = json.loads((tmp_path / 'smear' / META_FILE).read_text())
+    assert meta['fault'] == 'smear' and 0.75 <= meta['smear'] <= 1.0
+
+
+def test_a_bad_fault_is_refused_in_one_line(tmp_path):
+    for spec, text in ((GenerateSpec('collect', 5, fault='dust'), "unknown fault 'dust'"),
+                       (GenerateSpec('collect', 5, fault='smear', fault_at_s=-2.0),
+                        'fault_at_s must be')):
+        with pytest.raises(GenerateError, match=text):
+            generate(tmp_path / 'x', spec, renderer_factory=StandIn)
+    assert not (tmp_path / 'x').exists()
+    r = run_cli('generate', '-o', str(tmp_path / 'y'), '--scenario', 'collect', '--frames',
+                '5', '--fault', 'dust', '--no-progress', timeout=120)
+    assert r.returncode != 0 and "unknown fault 'dust'" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and 'Traceback' not in r.stderr
+    assert not (tmp_path / 'y').exists()

@@ -6,7 +6,7 @@ import time
 from types import SimpleNamespace
 
 import pytest
-from fakes.fake_vicon import worker_env, write_scenario
+from fakes.fake_vicon import RING_SUBJECTS, ring_bodies, worker_env, write_scenario
 
 from inflasense_common.errors import ConfigError
 from inflasense_mocap_bridge.backends.vicon import ViconMocap
@@ -203,3 +203,67 @@ def test_worker_dies_with_its_parent(scenario, tmp_path):
     finally:
         if parent.poll() is None:
             parent.kill()
+
+
+# --- the fabric layers (shape_subjects) ---
+def _layers_m(bodies, names=RING_SUBJECTS):
+    return [(tuple(v / 1000.0 for v in bodies[n][:3]), tuple(bodies[n][3:7])) for n in names]
+
+
+def test_shape_subjects_read_from_the_same_frame_nan_for_an_occluded_layer():
+    rings = ring_bodies()
+    frame = {'t': 5_000_000_000, 'n': 3, 'latency_s': 0.0,
+             'bodies': {'inflasense': [0.1, 0.2, 0.3, 0, 0, 0, 1],
+                        **{n: [v / 1000.0 for v in b[:3]] + b[3:] for n, b in rings.items()}}}
+    b = ViconMocap(SimpleNamespace(shape_subjects=list(RING_SUBJECTS)))
+    b._on_frame(frame)
+    s = b.read(0)
+    assert not s.occluded and len(s.shape) == 4
+    for (p, q), (tp, tq) in zip(s.shape, _layers_m(rings), strict=True):
+        assert p == pytest.approx(tp) and q == pytest.approx(tq)
+    assert [p[2] for p, _ in s.shape] == sorted(p[2] for p, _ in s.shape)   # base up
+    # ring2 occluded: its pose NaN, the array keeps its length and order
+    holed = {k: v for k, v in frame['bodies'].items() if k != 'ring2'}
+    b._on_frame({**frame, 'bodies': holed})
+    s = b.read(0)
+    assert not s.occluded and len(s.shape) == 4
+    assert all(math.isnan(v) for v in (*s.shape[1][0], *s.shape[1][1]))
+    assert s.shape[2][0] == pytest.approx(_layers_m(rings)[2][0])
+    assert b.status()['layers_occluded'] == 1 and b.status()['occluded'] == 0
+    # pyvicon's 'subject/segment' keys name the root segment too
+    keyed = {f'{k}/{k}': v for k, v in frame['bodies'].items()}
+    b._on_frame({**frame, 'bodies': keyed})
+    assert b.read(0).shape[3][0] == pytest.approx(_layers_m(rings)[3][0])
+    # without shape_subjects: no shape
+    plain = ViconMocap(SimpleNamespace())
+    plain._on_frame(frame)
+    assert plain.read(0).shape is None
+
+
+@pytest.mark.parametrize('client', ['motioncapture', 'pyvicon_datastream'])
+def test_clients_read_several_subjects_in_metres(scenario, client):
+    rings = ring_bodies()
+    write_scenario(scenario, up=True, rate_hz=200, bodies={'inflasense': BODY_MM, **rings},
+                   latency_s=0.0072)
+    b = make(scenario, vicon_client=client, shape_subjects=list(RING_SUBJECTS))
+    try:
+        s = first(b)
+        assert s.position == pytest.approx((0.12, -0.04, 0.31))
+        assert len(s.shape) == 4
+        for (p, q), (tp, tq) in zip(s.shape, _layers_m(rings), strict=True):
+            assert p == pytest.approx(tp, abs=1e-9) and q == pytest.approx(tq, abs=1e-9)
+        write_scenario(scenario, up=True, rate_hz=200, bodies={'inflasense': BODY_MM, **rings},
+                       occluded=['ring3'])
+        s = first(b, lambda s: math.isnan(s.shape[2][0][0]))
+        assert not s.occluded and all(math.isfinite(v) for v in s.shape[3][0])
+        assert b.status()['layers_occluded'] >= 1
+    finally:
+        b.close()
+
+
+def test_shape_subjects_parameter_is_checked():
+    from inflasense_mocap_bridge.node import MocapConfig
+    MocapConfig(backend='vicon', shape_subjects=RING_SUBJECTS).validate()
+    for bad in (('ring1', 'ring1'), ('ring1', ''), ('ring1', ' ')):
+        with pytest.raises(ConfigError, match="'shape_subjects' must be distinct, non-empty"):
+            MocapConfig(backend='vicon', shape_subjects=bad).validate()

@@ -153,6 +153,18 @@ def graph_benchmark(model: Path, bag: Path, *, fps: float = 100.0, seconds: floa
     pub = node.create_publisher(Image, '/camera/image_raw', qos('/camera/image_raw'))
     node.create_subscription(PointStamped, '/estimate/position', on_estimate,
                              qos('/estimate/position'))
+    # a model with the shape head also publishes the pose (and the shape and the quality) of
+    # every image: count them, the node's rate covers all of it
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    poses: set[int] = set()
+
+    def on_pose(msg: Any) -> None:
+        k = to_ns(msg.header.stamp)
+        with lock:
+            if k in sent_at:
+                poses.add(k)
+    node.create_subscription(PoseWithCovarianceStamped, '/estimate/pose', on_pose,
+                             qos('/estimate/pose'))
     spin = threading.Thread(target=lambda: ex.spin(), daemon=True)
     spin.start()
     try:
@@ -201,6 +213,7 @@ def graph_benchmark(model: Path, bag: Path, *, fps: float = 100.0, seconds: floa
         rss_end = {n: rss_mb(p.pid) for n, p in procs.items()}
         with lock:
             n_got = len(got)
+            n_pose = len(poses)
             lat = list(latencies)
         return {
             'fps_target': fps,
@@ -208,6 +221,7 @@ def graph_benchmark(model: Path, bag: Path, *, fps: float = 100.0, seconds: floa
             'sent': len(measured_keys),
             'estimated': n_got,
             'dropped': len(measured_keys) - n_got,
+            'poses': n_pose,
             'latency_ms': percentiles_ms(lat),
             'images': {'bag': str(bag), 'distinct': len(msgs)},
             'rss_mb': {n: [round(rss_start[n], 1), round(rss_end[n], 1)] for n in procs},

@@ -93,3 +93,89 @@ def write_report(out_dir: str | Path, camera: Any = None, tof: Any = None, t0_ns
         fig.savefig(files[-1], dpi=110)
         plt.close(fig)
     return files
+
+
+def write_shape_report(out_dir: str | Path, se: Any, t0_ns: int = 0, moments: int = 4
+                       ) -> list[Path]:
+    """Plots of a :class:`~inflasense_analysis.evaluation.ShapeEval`: the stack estimated over
+    true at a few moments (the most bent ones, spread over the run), the calibration of the
+    intervals, and the guard's score over time."""
+    from scipy.stats import norm
+    plt = _plt()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files: list[Path] = []
+    ok = (np.isfinite(se.shape_est).all(axis=(1, 2)) & np.isfinite(se.shape_true).all(axis=(1, 2)))
+    if ok.any():
+        idx = np.nonzero(ok)[0]
+        lateral = np.hypot(se.shape_true[idx, -1, 0], se.shape_true[idx, -1, 1])
+        chunks = [c for c in np.array_split(np.arange(idx.size), moments) if c.size]
+        picks = [idx[c[np.argmax(lateral[c])]] for c in chunks]
+        fig, axes = plt.subplots(1, len(picks), figsize=(3.1 * len(picks), 4.2), sharey=True)
+        axes = np.atleast_1d(axes)
+        for ax, k in zip(axes, picks, strict=True):
+            for arr, style, label in ((se.shape_true[k], '-o', 'motion capture'),
+                                      (se.shape_est[k], '--s', 'camera estimate')):
+                x = np.concatenate([[0.0], arr[:, 0]])
+                z = np.concatenate([[0.0], arr[:, 2]])
+                ax.plot(x, z, style, ms=4, lw=1.2, label=label,
+                        color='k' if label == 'motion capture' else 'tab:blue')
+                # each layer as a short bar across its tilt (rotation about y tilts it in x-z)
+                for c, rv in zip(arr[:, :3], arr[:, 3:], strict=True):
+                    a = np.radians(rv[1])
+                    dx, dz = 12.0 * np.cos(a), -12.0 * np.sin(a)
+                    ax.plot([c[0] - dx, c[0] + dx], [c[2] - dz, c[2] + dz],
+                            color='k' if label == 'motion capture' else 'tab:blue', lw=2,
+                            alpha=0.6)
+            ax.set_title(f't = {(se.stamps_ns[k] - t0_ns) / 1e9:.1f} s', fontsize=9)
+            ax.set_xlabel('x (mm)')
+            ax.set_aspect('equal', adjustable='datalim')
+        axes[0].set_ylabel('z (mm)')
+        axes[0].legend(fontsize=7, loc='lower left')
+        fig.suptitle('The stack seen from the side (x-z): every layer, estimated over true')
+        fig.tight_layout()
+        files.append(out / 'shape_vs_truth.png')
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
+    have = np.isfinite(se.pose_est).all(axis=1) & np.isfinite(se.poi_true).all(axis=1)
+    if have.any():
+        err = np.abs(se.pose_est[have] - se.poi_true[have])
+        std = se.pose_std[have]
+        levels = np.linspace(0.05, 0.99, 40)
+        fig, ax = plt.subplots(figsize=(4.6, 4.4))
+        for i, (name, colour) in enumerate(zip('xyz', ('tab:blue', 'tab:orange', 'tab:green'),
+                                               strict=True)):
+            cover = [float(np.mean(err[:, i] <= norm.ppf(0.5 + lv / 2) * std[:, i]))
+                     for lv in levels]
+            ax.plot(levels * 100, np.asarray(cover) * 100, '-', color=colour, label=name)
+        ax.plot([0, 100], [0, 100], 'k:', lw=0.8, label='calibrated')
+        ax.axvline(90, color='grey', ls='--', lw=0.8)
+        ax.axhspan(85, 95, color='grey', alpha=0.15)
+        ax.set_xlabel('stated interval (%)')
+        ax.set_ylabel('true values inside (%)')
+        ax.set_title('Calibration of the intervals', fontsize=10)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        files.append(out / 'interval_calibration.png')
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
+    have_q = np.isfinite(se.quality[:, 0])
+    if have_q.any():
+        t = (se.stamps_ns - t0_ns) / 1e9
+        fig, ax = plt.subplots(figsize=(9, 3.2))
+        ax.plot(t[have_q], se.quality[have_q, 0], '.', ms=2.5, color='tab:blue',
+                label='quality score')
+        ax.plot(t[have_q], se.quality[have_q, 1], 'r-', lw=1, label='threshold')
+        if se.faulted.any():
+            ax.fill_between(t, 0, 1, where=se.faulted, transform=ax.get_xaxis_transform(),
+                            color='tab:red', alpha=0.1, label=f'fault: {se.fault}')
+        ax.set_xlabel('time (s)')
+        ax.set_ylabel('distance to training data')
+        ax.set_yscale('log')
+        ax.legend(fontsize=8)
+        ax.set_title('Out-of-distribution guard', fontsize=10)
+        fig.tight_layout()
+        files.append(out / 'quality_score.png')
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
+    return files

@@ -271,6 +271,28 @@ def format_table(result: dict[str, Any]) -> str:
                          f'{tof["z_rmse_mm_disturbed"]:8.3f}')
     elif tof:
         lines.append(f'ToF z RMSE {tof["z_rmse_mm"]:.3f} mm ({tof["samples"]} samples)')
+    shape, pose, unc, ood = (result.get(k) for k in ('shape', 'pose', 'uncertainty', 'ood'))
+    if shape:
+        lines.append('shape: layer centre RMSE (mm) ' + ' / '.join(
+            f'{v:.2f}' for v in shape['rmse_mm']) + ', tilt RMSE (deg) ' + ' / '.join(
+            f'{v:.2f}' for v in shape['tilt_rmse_deg']) + ' (base up, the lid last)')
+    if pose:
+        r = pose['rmse_mm']
+        lines.append(f'pose: RMSE x {r["x"]:.3f} y {r["y"]:.3f} z {r["z"]:.3f} mm, lid tilt '
+                     f'{pose["tilt_rmse_deg"]:.2f} deg')
+    if unc:
+        c = unc['coverage_90']
+        lines.append(f'90 % intervals hold the truth: x {c["x"]:.1%} y {c["y"]:.1%} '
+                     f'z {c["z"]:.1%}')
+    if ood:
+        parts = [f'guard flagged {ood["flagged"]} of {ood["frames"]} frames']
+        if ood['false_alarm_rate'] is not None:
+            parts.append(f'false alarms {ood["false_alarm_rate"]:.2%} of '
+                         f'{ood["ordinary_frames"]} ordinary frames')
+        if ood['detection_rate'] is not None:
+            parts.append(f'detected {ood["detection_rate"]:.1%} of {ood["faulted_frames"]} '
+                         f'frames under fault {ood["fault"]}')
+        lines.append(', '.join(parts))
     ctrl = result.get('control')
     if ctrl:
         lines.append('control: ' + ', '.join(
@@ -298,3 +320,178 @@ def flatten_for_json(result: dict[str, Any]) -> dict[str, Any]:
     out = {k: v for k, v in result.items() if k != 'camera'}
     out.update(result.get('camera') or {})
     return out
+
+
+# -- the shape, the pose, the intervals and the guard ------------------------------------------
+
+#: generate.json keys of a simulator fault (the unseen condition) and its onset (s)
+FAULT_KEY, FAULT_AT_KEY = 'fault', 'fault_at_s'
+#: the fault that moves the plant beyond the training range (its faulted frames are those out
+#: of the range, not all after the onset)
+RANGE_FAULT = 'overpush'
+#: central interval whose coverage is reported, and its half-width in sigmas
+COVERAGE_LEVEL, Z90 = 0.90, 1.6448536269514722
+
+
+def _rows(extra: dict[int, np.ndarray], stamps_ns: np.ndarray, width: int) -> np.ndarray:
+    out = np.full((stamps_ns.size, width), np.nan)
+    for k, t in enumerate(stamps_ns.tolist()):
+        row = extra.get(t)
+        if row is not None and row.size == width:
+            out[k] = row
+    return out
+
+
+def _rotvec_deg(quats: np.ndarray) -> np.ndarray:
+    """(n, 4) quaternions (NaN rows allowed) -> (n, 3) rotation vectors in deg."""
+    from inflasense_estimator.shape import quat_to_rotvec_deg
+    out = np.full((quats.shape[0], 3), np.nan)
+    ok = np.isfinite(quats).all(axis=1) & (np.linalg.norm(np.nan_to_num(quats), axis=1) > 0)
+    if ok.any():
+        out[ok] = quat_to_rotvec_deg(quats[ok])
+    return out
+
+
+def _tilt_deg(est: np.ndarray, true: np.ndarray) -> np.ndarray:
+    from inflasense_estimator.shape import tilt_error_deg
+    out = np.full(est.shape[0], np.nan)
+    ok = np.isfinite(est).all(axis=1) & np.isfinite(true).all(axis=1)
+    if ok.any():
+        out[ok] = tilt_error_deg(est[ok], true[ok])
+    return out
+
+
+@dataclass
+class ShapeEval:
+    """The shape head's and the guard's outputs matched to ground truth at the image stamps.
+
+    Arrays per image stamp, NaN where missing: ``shape_est``/``shape_true`` (n, L, 6: centre mm,
+    rotation vector deg), ``pose_est`` (n, 3 mm), ``pose_std`` (n, 3 mm), ``pose_rv`` (n, 3
+    deg), ``poi_true`` (n, 3 mm), ``lid_true_rv`` (n, 3 deg), ``quality`` (n, 3: score,
+    threshold, flagged), ``faulted`` (n,) bool.
+    """
+
+    stamps_ns: np.ndarray
+    shape_est: np.ndarray
+    shape_true: np.ndarray
+    pose_est: np.ndarray
+    pose_std: np.ndarray
+    pose_rv: np.ndarray
+    poi_true: np.ndarray
+    lid_true_rv: np.ndarray
+    quality: np.ndarray
+    faulted: np.ndarray
+    fault: str = ''
+    fault_at_s: float | None = None
+
+    def summary(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        n_layers = self.shape_est.shape[1]
+        have_shape = (np.isfinite(self.shape_est).all(axis=(1, 2))
+                      & np.isfinite(self.shape_true).all(axis=(1, 2)))
+        if have_shape.any():
+            d = self.shape_est[have_shape] - self.shape_true[have_shape]
+            out['shape'] = {
+                'frames': int(have_shape.sum()),
+                'rmse_mm': [float(np.sqrt(np.mean(np.sum(d[:, i, :3] ** 2, axis=1))))
+                            for i in range(n_layers)],
+                'rmse_axis_mm': [{a: rmse(d[:, i, j]) for j, a in enumerate('xyz')}
+                                 for i in range(n_layers)],
+                'tilt_rmse_deg': [rmse(_tilt_deg(self.shape_est[have_shape, i, 3:],
+                                                 self.shape_true[have_shape, i, 3:]))
+                                  for i in range(n_layers)]}
+        have_pose = np.isfinite(self.pose_est).all(axis=1) & np.isfinite(self.poi_true).all(1)
+        if have_pose.any():
+            err = self.pose_est[have_pose] - self.poi_true[have_pose]
+            std = self.pose_std[have_pose]
+            tilt = _tilt_deg(self.pose_rv[have_pose], self.lid_true_rv[have_pose])
+            out['pose'] = {'frames': int(have_pose.sum()),
+                           'rmse_mm': {a: rmse(err[:, i]) for i, a in enumerate('xyz')},
+                           'tilt_rmse_deg': rmse(tilt)}
+            inside = np.abs(err) <= Z90 * std
+            out['uncertainty'] = {
+                'level': COVERAGE_LEVEL,
+                'coverage_90': {a: float(inside[:, i].mean()) for i, a in enumerate('xyz')},
+                'mean_std_mm': {a: float(std[:, i].mean()) for i, a in enumerate('xyz')},
+                'frames': int(have_pose.sum())}
+        have_q = np.isfinite(self.quality[:, 2])
+        if have_q.any():
+            flagged = self.quality[:, 2] == 1.0
+            ordinary = have_q & ~self.faulted
+            bad = have_q & self.faulted
+            out['ood'] = {
+                'frames': int(have_q.sum()), 'flagged': int(flagged[have_q].sum()),
+                'threshold': float(np.nanmedian(self.quality[have_q, 1])),
+                'score_p50': float(np.nanmedian(self.quality[have_q, 0])),
+                'fault': self.fault or None, 'fault_at_s': self.fault_at_s,
+                'ordinary_frames': int(ordinary.sum()), 'faulted_frames': int(bad.sum()),
+                'false_alarm_rate': float(flagged[ordinary].mean()) if ordinary.any() else None,
+                'detection_rate': float(flagged[bad].mean()) if bad.any() else None}
+        return out
+
+
+def fault_of(path: str | Path) -> tuple[str, float | None]:
+    """(fault name or '', onset s) of a generated data set (from its generate.json)."""
+    meta = generator_metadata(path)
+    name = meta.get(FAULT_KEY, '') or ''
+    try:
+        at = float(meta[FAULT_AT_KEY]) if name else None
+    except (KeyError, ValueError):
+        at = None
+    return ('' if name in ('None', 'none') else name), at
+
+
+def shape_eval(path: str | Path, stamps_ns: np.ndarray, extra: dict[str, dict[int, np.ndarray]],
+               train_range_mm: dict[str, Sequence[float]] | None = None) -> ShapeEval | None:
+    """Match the replay's /estimate/pose, /estimate/shape and /estimate/quality to the bag's
+    /mocap/shape and /mocap/pose at the image stamps (None if the estimator published none).
+
+    Faulted frames: after the onset of the bag's simulator fault; for ``overpush``, those whose
+    true point of interest is outside ``train_range_mm`` (the model's training range of x, y).
+    """
+    from inflasense_estimator.dataset import read_shape
+    if not extra:
+        return None
+    n = stamps_ns.size
+    truth = read_shape(path)
+    n_layers = 0
+    if 'shape' in extra and extra['shape']:
+        n_layers = next(iter(extra['shape'].values())).size // 7
+    elif truth is not None:
+        n_layers = truth[1].shape[1] // 6
+    shape_true = np.full((n, n_layers, 6), np.nan)
+    if truth is not None and n_layers and truth[1].shape[1] == 6 * n_layers:
+        vals, _ok = interpolate_truth(truth[0], truth[1], stamps_ns)
+        shape_true = vals.reshape(n, n_layers, 6)
+    shape_est = np.full((n, n_layers, 6), np.nan)
+    if n_layers and 'shape' in extra:
+        raw = _rows(extra['shape'], stamps_ns, 7 * n_layers).reshape(n, n_layers, 7)
+        shape_est[:, :, :3] = raw[:, :, :3] * 1000.0
+        shape_est[:, :, 3:] = _rotvec_deg(raw[:, :, 3:].reshape(-1, 4)).reshape(n, n_layers, 3)
+    pose = _rows(extra.get('pose', {}), stamps_ns, 13)
+    t_truth, p_truth = read_truth(path)
+    poi_true = interpolate_truth(t_truth, p_truth, stamps_ns)[0] * 1000.0
+    q = read_series(path, {TRUTH_TOPIC: lambda m: (
+        m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+        m.pose.orientation.w)})[TRUTH_TOPIC]
+    lid_true_rv = _rotvec_deg(interpolate_truth(q.t_ns, q.values, stamps_ns)[0])
+    quality = _rows(extra.get('quality', {}), stamps_ns, 3)
+    fault, at = fault_of(path)
+    faulted = np.zeros(n, bool)
+    if fault and at is not None:
+        try:     # the onset's stamp as generate wrote it, else from the bag's start
+            onset = int(generator_metadata(path)['fault_at_ns'])
+        except (KeyError, ValueError):
+            onset = bag_topics(path)[1] + int(round(at * 1e9))
+        faulted = stamps_ns >= onset
+        if fault == RANGE_FAULT and train_range_mm:
+            out = np.zeros(n, bool)
+            for i, a in enumerate('xy'):
+                lo, hi = train_range_mm.get(a, (-np.inf, np.inf))
+                with np.errstate(invalid='ignore'):
+                    out |= (poi_true[:, i] < lo) | (poi_true[:, i] > hi)
+            faulted &= out
+    return ShapeEval(stamps_ns, shape_est, shape_true, pose[:, :3] * 1000.0,
+                     np.sqrt(np.clip(pose[:, 7:10], 0.0, None)) * 1000.0,
+                     _rotvec_deg(pose[:, 3:7]), poi_true, lid_true_rv, quality, faulted,
+                     fault, at)

@@ -91,6 +91,51 @@ def side_by_side(ev: dict[str, Any], model_meta: dict[str, Any] | None = None,
     return '\n'.join(lines)
 
 
+#: what the beyond-the-paper figures aim at (lid position: the paper's per-axis figures)
+BEYOND_TARGETS = {'lid_tilt_deg': 1.0, 'layer_rmse_mm': 2.0, 'coverage': (0.85, 0.95),
+                  'false_alarm': 0.01}
+
+
+def beyond_the_paper(ev: dict[str, Any], faults: dict[str, dict[str, Any]] | None = None
+                     ) -> str:
+    """The shape, pose, interval and guard figures of an evaluation (and of fault runs)."""
+    lines: list[str] = []
+    shape, pose, unc, ood = (ev.get(k) or {} for k in ('shape', 'pose', 'uncertainty', 'ood'))
+    if not (shape or pose or unc or ood or faults):
+        return ''
+    lines.append('beyond the paper (lateral test)                       target      this run')
+    if pose:
+        r = pose.get('rmse_mm', {})
+        for a in 'xyz':
+            lines.append(f'  lid pose position RMSE {a} (mm){"":22}<= '
+                         f'{PAPER["camera_rmse_mm"][a]:<8.2f}{_f(r.get(a)):>8}')
+        lines.append(f'  lid tilt RMSE (deg){"":33}<= {BEYOND_TARGETS["lid_tilt_deg"]:<8.1f}'
+                     f'{_f(pose.get("tilt_rmse_deg")):>8}')
+    if shape:
+        cells = ' / '.join(_f(v) for v in shape.get('rmse_mm', []))
+        lines.append(f'  layer centre 3-D RMSE, base up, lid last (mm)  <= '
+                     f'{BEYOND_TARGETS["layer_rmse_mm"]:<6.1f} {cells}')
+        cells = ' / '.join(_f(v) for v in shape.get('tilt_rmse_deg', []))
+        lines.append(f'  layer tilt RMSE, base up (deg){"":24}{cells}')
+    if unc:
+        c = unc.get('coverage_90', {})
+        lo, hi = BEYOND_TARGETS['coverage']
+        lines.append(f'  90 % intervals holding the truth x / y / z      {lo:.0%}-{hi:.0%}   '
+                     + ' / '.join(_f(c.get(a), '{:.1%}') for a in 'xyz'))
+    if ood:
+        lines.append(f'  guard false alarms on the test run{"":17}<= '
+                     f'{BEYOND_TARGETS["false_alarm"]:<8.0%}'
+                     f'{_f(ood.get("false_alarm_rate"), "{:.2%}"):>8}')
+    for name, fe in sorted((faults or {}).items()):
+        fo = fe.get('ood') or {}
+        lines.append(f'  fault {fo.get("fault") or name}: guard flagged '
+                     f'{_f(fo.get("detection_rate"), "{:.1%}")} of '
+                     f'{fo.get("faulted_frames", "n/a")} faulted frames, false alarms '
+                     f'{_f(fo.get("false_alarm_rate"), "{:.2%}")} of '
+                     f'{fo.get("ordinary_frames", "n/a")} before')
+    return '\n'.join(lines)
+
+
 def read_search_best(path: str | Path) -> dict[int, dict[str, float]]:
     """Best CV RMSE per (S, axis) from a ``*_search.csv`` written by ``train --search``."""
     out: dict[int, dict[str, float]] = {}

@@ -15,8 +15,9 @@ import sys
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -44,6 +45,46 @@ class ReplayResult:
     latency_ms: np.ndarray
     duration_s: float
     node_output: dict[str, str]
+    #: image stamp -> row, for the topics of a model with the shape head and the guard:
+    #: ``pose`` (x, y, z m, quaternion x y z w, variances x y z m^2, rx ry rz rad^2),
+    #: ``shape`` (per layer x, y, z m, quaternion x y z w), ``quality`` (score, threshold,
+    #: flagged 0/1)
+    extra: dict[str, dict[int, np.ndarray]] = field(default_factory=dict)
+
+
+def pose_row(msg: Any) -> tuple[float, ...]:
+    """/estimate/pose as (x, y, z, qx, qy, qz, qw, var x, y, z, rx, ry, rz)."""
+    p, q, c = msg.pose.pose.position, msg.pose.pose.orientation, msg.pose.covariance
+    return (p.x, p.y, p.z, q.x, q.y, q.z, q.w, *(float(c[7 * i]) for i in range(6)))
+
+
+def shape_row(msg: Any) -> tuple[float, ...]:
+    """A PoseArray as (x, y, z, qx, qy, qz, qw) per pose."""
+    return tuple(v for p in msg.poses for v in (p.position.x, p.position.y, p.position.z,
+                                                p.orientation.x, p.orientation.y,
+                                                p.orientation.z, p.orientation.w))
+
+
+def quality_row(msg: Any) -> tuple[float, float, float]:
+    """/estimate/quality as (score, threshold, flagged 0/1) (NaN where a value is missing)."""
+    vals = {kv.key: kv.value for st in msg.status[:1] for kv in st.values}
+
+    def num(key: str) -> float:
+        try:
+            return float(vals[key])
+        except (KeyError, ValueError):
+            return float('nan')
+    flagged = vals.get('flagged')
+    return (num('score'), num('threshold'),
+            float('nan') if flagged is None else float(flagged == 'true'))
+
+
+#: the estimator's further topics, their types and how a message becomes a row
+EXTRA_TOPICS = {
+    'pose': ('/estimate/pose', 'PoseWithCovarianceStamped', pose_row),
+    'shape': ('/estimate/shape', 'PoseArray', shape_row),
+    'quality': ('/estimate/quality', 'DiagnosticArray', quality_row),
+}
 
 
 class _NodeProc:
@@ -140,6 +181,17 @@ def replay(bag_path: str | Path, model_path: str | Path, S: int, *, rate: float 
     pub = node.create_publisher(Image, IMAGE_TOPIC, qos(IMAGE_TOPIC))
     node.create_subscription(PointStamped, '/estimate/position', on_estimate,
                              qos('/estimate/position'))
+    extra: dict[str, dict[int, np.ndarray]] = {k: {} for k in EXTRA_TOPICS}
+    import diagnostic_msgs.msg
+    import geometry_msgs.msg
+    for key, (topic, type_name, to_row) in EXTRA_TOPICS.items():
+        mod = diagnostic_msgs.msg if type_name == 'DiagnosticArray' else geometry_msgs.msg
+
+        def on_extra(msg: Any, key: str = key, to_row: Any = to_row) -> None:
+            row = np.asarray(to_row(msg), dtype=np.float64)
+            with lock:
+                extra[key].setdefault(to_ns(msg.header.stamp), row)
+        node.create_subscription(getattr(mod, type_name), topic, on_extra, qos(topic))
     stop = threading.Event()
 
     def spin() -> None:
@@ -224,7 +276,9 @@ def replay(bag_path: str | Path, model_path: str | Path, S: int, *, rate: float 
         est = {t: np.asarray(v, dtype=np.float64) for t, (_r, v) in received.items()
                if t in sent}
         lat = np.asarray([(received[t][0] - sent[t]) / 1e6 for t in sent if t in received])
-    return ReplayResult(np.asarray(stamps, dtype=np.int64), est, lat, duration_s, outputs)
+        extra = {k: {t: v for t, v in rows.items() if t in sent} for k, rows in extra.items()}
+    return ReplayResult(np.asarray(stamps, dtype=np.int64), est, lat, duration_s, outputs,
+                        {k: v for k, v in extra.items() if v})
 
 
 def _chain(first, rest):

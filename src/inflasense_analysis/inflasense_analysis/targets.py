@@ -11,6 +11,15 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 
+def _graph_pose_rate(b: dict) -> float | None:
+    """Poses per second of the graph benchmark (images sent per second x the share with a pose);
+    None for a model without the shape head."""
+    fps, sent, poses = (_get(b, 'graph', k) for k in ('fps', 'sent', 'poses'))
+    if not (fps and sent and poses):
+        return None
+    return fps * poses / sent
+
+
 def _get(d: Any, *keys: str) -> Any:
     """``d[k0][k1]...``, or None where a level is missing."""
     for k in keys:
@@ -83,6 +92,8 @@ SPEED_TARGETS: list[SpeedTarget] = [
                 lambda b: _get(b, 'graph', 'fps'), '100', lambda v: v >= 99),
     SpeedTarget('graph dropped', 'graph: images without an estimate',
                 lambda b: _get(b, 'graph', 'dropped'), '0', lambda v: v == 0),
+    SpeedTarget('graph poses per second', 'graph: /estimate/pose (shape head, intervals, guard) '
+                'per second', lambda b: _graph_pose_rate(b), '>= 40', lambda v: v >= 40),
     SpeedTarget('graph latency p50 (ms)', 'graph: latency image -> estimate p50 (ms)',
                 lambda b: _get(b, 'graph', 'latency_ms', 'p50'), '<= 5', lambda v: v <= 5),
     SpeedTarget('graph latency p99 (ms)', 'graph: latency p99 (ms)',

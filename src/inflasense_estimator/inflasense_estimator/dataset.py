@@ -1,4 +1,5 @@
-"""Training data from bags: every camera image paired with the mocap position at its stamp.
+"""Training data from bags: every camera image paired with the mocap position at its stamp
+(and, when the bags hold /mocap/shape, with every layer's pose at its stamp).
 
 An image is paired with the ground truth linearly interpolated at its header stamp between the
 /mocap/pose samples around it; both neighbours must be within ``MAX_GAP_NS`` (10 ms) of the
@@ -25,6 +26,7 @@ from inflasense_features.features import FEATURE_VERSION, extract_features_multi
 
 IMAGE_TOPIC = '/camera/image_raw'
 TRUTH_TOPIC = '/mocap/pose'
+SHAPE_TOPIC = '/mocap/shape'
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
 POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
 MAX_GAP_NS = 10_000_000
@@ -42,16 +44,40 @@ def read_truth(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return truth.t_ns, truth.values.reshape(-1, 3)
 
 
+def _layer_values(msg) -> list[float]:
+    """A PoseArray as [x, y, z (m), quaternion x, y, z, w] per pose."""
+    out: list[float] = []
+    for p in msg.poses:
+        out += [p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y,
+                p.orientation.z, p.orientation.w]
+    return out
+
+
+def read_shape(path: str | Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """Every layer's ground truth in a bag: (stamps (n,), (n, 6 L) per layer x, y, z in mm and
+    the rotation vector in deg), or None when the bag has no /mocap/shape."""
+    from .shape import quat_to_rotvec_deg
+    series = read_series(path, {SHAPE_TOPIC: _layer_values}).get(SHAPE_TOPIC)
+    if series is None or len(series) == 0:
+        return None
+    t, v = series.t_ns, series.values
+    if v.ndim != 2 or v.shape[1] == 0 or v.shape[1] % 7:
+        raise DatasetError(f'{path}: {SHAPE_TOPIC} messages of varying or empty size')
+    per = v.reshape(v.shape[0], -1, 7)
+    rv = quat_to_rotvec_deg(per[:, :, 3:].reshape(-1, 4)).reshape(per.shape[0], -1, 3)
+    return t, np.concatenate([per[:, :, :3] * 1000.0, rv], axis=2).reshape(per.shape[0], -1)
+
+
 def interpolate_truth(t_truth: np.ndarray, p_truth: np.ndarray, t_query: np.ndarray,
                       max_gap_ns: int = MAX_GAP_NS) -> tuple[np.ndarray, np.ndarray]:
     """Ground truth at ``t_query`` stamps by linear interpolation.
 
     Returns:
-        (positions (n, 3) with NaN where unknown, mask (n,) of stamps whose neighbours before
-        and after are both within ``max_gap_ns`` and finite).
+        (values (n, columns of p_truth) with NaN where unknown, mask (n,) of stamps whose
+        neighbours before and after are both within ``max_gap_ns`` and finite).
     """
     t_query = np.asarray(t_query, dtype=np.int64)
-    out = np.full((t_query.size, 3), np.nan)
+    out = np.full((t_query.size, p_truth.shape[1] if p_truth.ndim == 2 else 3), np.nan)
     if t_truth.size == 0:
         return out, np.zeros(t_query.size, bool)
     hi = np.searchsorted(t_truth, t_query, side='left')     # first truth stamp >= query
@@ -126,6 +152,8 @@ class Dataset:
     dropped: int = 0                      # no ground truth within 10 ms
     rejected: int = 0                     # images the features refused
     per_bag: list[dict] = field(default_factory=list)
+    #: (n, 6 L) every layer's x, y, z (mm) and rotation vector (deg), when all bags have them
+    shape: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -195,13 +223,21 @@ def load_dataset(paths: Iterable[str | Path], sizes: Sequence[int] = (3,), worke
         DatasetError: no image has ground truth (no pair at all).
     """
     paths = [str(p) for p in paths]
-    stamps, feats, ys = [], {int(s): [] for s in sizes}, []
+    stamps, feats, ys, shapes = [], {int(s): [] for s in sizes}, [], []
+    with_shape = True
     ds = Dataset(paths, np.zeros(0, np.int64), {}, np.zeros((0, 3)))
     cache = None if cache_dir is None else Path(cache_dir)
     for path in paths:
         t_truth, p_truth = read_truth(path)
         t_arr, f_img, bad = _bag_features(path, tuple(feats), workers, progress, cache)
         pos, ok = interpolate_truth(t_truth, p_truth, t_arr)
+        layers = read_shape(path) if with_shape else None
+        if layers is None:
+            with_shape = False
+        else:
+            lay, ok_lay = interpolate_truth(layers[0], layers[1], t_arr)
+            ok &= ok_lay
+            shapes.append(lay)
         n_img = int(t_arr.size) + bad
         ds.images += n_img
         ds.rejected += bad
@@ -210,11 +246,15 @@ def load_dataset(paths: Iterable[str | Path], sizes: Sequence[int] = (3,), worke
                            'dropped': int((~ok).sum()), 'rejected': bad})
         stamps.append(t_arr[ok])
         ys.append(pos[ok] * 1000.0)
+        if with_shape:
+            shapes[-1] = shapes[-1][ok]
         for s in feats:
             feats[s].append(f_img[s][ok])
     ds.stamps_ns = np.concatenate(stamps) if stamps else ds.stamps_ns
     ds.y_mm = np.concatenate(ys) if ys else ds.y_mm
     ds.features = {s: np.concatenate(v) for s, v in feats.items()}
+    if with_shape and shapes and len({a.shape[1] for a in shapes}) == 1:
+        ds.shape = np.concatenate(shapes)
     if ds.n == 0:
         raise DatasetError(f'no image of {", ".join(paths)} has ground truth within 10 ms '
                            f'({ds.images} images, {ds.dropped} without ground truth)')

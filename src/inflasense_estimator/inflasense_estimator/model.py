@@ -1,4 +1,6 @@
-"""The paper's position model: standardized features -> three RBF SVRs for x, y, z (mm).
+"""The paper's position model: standardized features -> three RBF SVRs for x, y, z (mm); and
+beside it, when the training data hold every layer's pose, the shape head, its intervals and the
+out-of-distribution guard (:mod:`inflasense_estimator.shape`).
 
 Training uses scikit-learn (``make_pipeline(StandardScaler(), SVR(...))`` per axis, so the
 scaler is refitted inside every cross-validation fold); prediction is plain numpy from the
@@ -8,6 +10,9 @@ learned arrays, so a model file is data only:
   ``<a>_sv`` (support vectors, standardized space) and ``<a>_dual`` (dual coefficients), plus
   ``meta_json``: the UTF-8 bytes of a JSON object with the format and feature versions, S, the
   per-axis intercept, gamma, eps and C, and what the model was trained on.
+- Format version 2 adds, optionally, the shape head (``shape_*`` arrays, ``meta.shape``) and the
+  guard (``guard_reference``, ``meta.guard``). Version 1 files (the SVRs only) are still read;
+  a file of a newer version is refused.
 
 Loading checks every field (shapes, finite values, versions, S) and raises :class:`ModelError`
 with a one-line message naming the file.
@@ -27,8 +32,12 @@ import numpy as np
 from inflasense_common.errors import InflasenseError
 from inflasense_features.features import FEATURE_VERSION, n_features
 
+from .shape import Guard, ShapeHead, guard_from_arrays, head_from_arrays
+
 MODEL_FORMAT = 'inflasense-svr'
-MODEL_FORMAT_VERSION = 1
+MODEL_FORMAT_VERSION = 2
+#: versions this build reads
+READABLE_VERSIONS = (1, 2)
 AXES = ('x', 'y', 'z')
 
 
@@ -95,8 +104,11 @@ class PositionModel:
     """
 
     def __init__(self, S: int, mean: np.ndarray, std: np.ndarray,
-                 axes: Mapping[str, SvrAxis], meta: Mapping[str, Any] | None = None) -> None:
+                 axes: Mapping[str, SvrAxis], meta: Mapping[str, Any] | None = None,
+                 shape: ShapeHead | None = None, guard: Guard | None = None) -> None:
         self.S = int(S)
+        self.shape = shape
+        self.guard = guard
         self.mean = np.asarray(mean, dtype=np.float64)
         self.std = np.asarray(std, dtype=np.float64)
         self.axes = {a: axes[a] for a in AXES if a in axes}
@@ -136,7 +148,15 @@ class PositionModel:
         if not axes or missing:
             raise ModelError(f'axes {axes!r}: the model has only {self.axis_names!r}')
         return PositionModel(self.S, self.mean, self.std, {a: self.axes[a] for a in axes},
-                             self.meta)
+                             self.meta, self.shape, self.guard)
+
+    def standardize(self, X: np.ndarray) -> np.ndarray:
+        """Raw feature rows -> the standardized space of the heads and the guard (2-D)."""
+        X = np.asarray(X, dtype=np.float64)
+        if X.shape[-1] != self.n_features or X.ndim > 2:
+            raise ModelError(f'expected {self.n_features} features (S={self.S}), '
+                             f'got shape {X.shape}')
+        return (np.atleast_2d(X) - self.mean) * self._inv_std
 
     def predict_mm(self, X: np.ndarray) -> np.ndarray:
         """Positions (mm) of feature rows.
@@ -147,12 +167,8 @@ class PositionModel:
         Returns:
             (n, len(axes)) or (len(axes),) float64, columns in x, y, z order.
         """
-        X = np.asarray(X, dtype=np.float64)
-        one = X.ndim == 1
-        if X.shape[-1] != self.n_features or X.ndim > 2:
-            raise ModelError(f'expected {self.n_features} features (S={self.S}), '
-                             f'got shape {X.shape}')
-        Z = (np.atleast_2d(X) - self.mean) * self._inv_std
+        one = np.ndim(X) == 1
+        Z = self.standardize(X)
         d2 = self._sv_sq[None, :] - 2.0 * (Z @ self._sv.T) + np.einsum('ij,ij->i', Z, Z)[:, None]
         np.maximum(d2, 0.0, out=d2)
         out = np.empty((Z.shape[0], len(self._slices)))
@@ -174,12 +190,19 @@ class PositionModel:
                          'n_support': int(ax.support_vectors.shape[0])}
                      for a, ax in self.axes.items()},
         })
+        if self.shape is not None:
+            meta['shape'] = self.shape.meta()
+        if self.guard is not None:
+            meta['guard'] = self.guard.meta()
         arrays: dict[str, np.ndarray] = {
             'meta_json': np.frombuffer(json.dumps(meta, sort_keys=True).encode(), np.uint8),
             'mean': self.mean, 'std': self.std}
         for a, ax in self.axes.items():
             arrays[f'{a}_sv'] = ax.support_vectors
             arrays[f'{a}_dual'] = ax.dual_coef
+        for part in (self.shape, self.guard):
+            if part is not None:
+                arrays.update(part.arrays())
         path.parent.mkdir(parents=True, exist_ok=True)
         with open(path, 'wb') as fh:   # a file object: numpy would otherwise append '.npz'
             np.savez(fh, **arrays)
@@ -221,9 +244,10 @@ def _from_arrays(path: Path, arrays: dict[str, np.ndarray], S: int | None) -> Po
         raise fail('corrupt metadata (meta_json is not JSON)') from None
     if not isinstance(meta, dict) or meta.get('format') != MODEL_FORMAT:
         raise fail('not an inflasense model file')
-    if meta.get('format_version') != MODEL_FORMAT_VERSION:
-        raise fail(f'model format version {meta.get("format_version")!r}, '
-                   f'this build reads {MODEL_FORMAT_VERSION}')
+    version = meta.get('format_version')
+    if version not in READABLE_VERSIONS or isinstance(version, bool):
+        raise fail(f'model format version {version!r}, this build reads '
+                   f'{" and ".join(map(str, READABLE_VERSIONS))}')
     if meta.get('feature_version') != FEATURE_VERSION:
         raise fail(f'trained on feature version {meta.get("feature_version")!r}, '
                    f'these features are version {FEATURE_VERSION}')
@@ -269,8 +293,17 @@ def _from_arrays(path: Path, arrays: dict[str, np.ndarray], S: int | None) -> Po
             raise fail(f'axis {a}: no support vectors')
         axes[a] = SvrAxis(sv, dual, vals['intercept'],
                           SvrParams(vals['eps'], vals['C'], vals['gamma']))
-    extra = {k: v for k, v in meta.items() if k not in ('axes',)}
-    return PositionModel(ms, mean, std, axes, extra)
+    shape = guard = None
+    if version >= 2 and meta.get('shape') is not None:
+        if not isinstance(meta['shape'], dict):
+            raise fail('bad shape metadata')
+        shape = head_from_arrays(arrays, meta['shape'], nf, fail)
+    if version >= 2 and meta.get('guard') is not None:
+        if not isinstance(meta['guard'], dict):
+            raise fail('bad guard metadata')
+        guard = guard_from_arrays(arrays, meta['guard'], nf, fail)
+    extra = {k: v for k, v in meta.items() if k not in ('axes', 'shape', 'guard')}
+    return PositionModel(ms, mean, std, axes, extra, shape, guard)
 
 
 # -- training ---------------------------------------------------------------------------------

@@ -1,5 +1,18 @@
 """estimator_node: /features -> the model's position of the point of interest on
-/estimate/position (geometry_msgs/PointStamped, metres, header of the image)."""
+/estimate/position (geometry_msgs/PointStamped, metres, header of the image).
+
+With a model that has the shape head and the guard (trained on bags with /mocap/shape), every
+feature vector also gives, with the same header:
+
+- /estimate/pose (geometry_msgs/PoseWithCovarianceStamped): the point of interest and the lid's
+  orientation, from the shape head; the covariance's diagonal holds the calibrated variances
+  (x, y, z in m^2, rotation about x, y, z in rad^2), the rest is 0.
+- /estimate/shape (geometry_msgs/PoseArray): every layer's centre and orientation, base up, the
+  lid last (the order of /mocap/shape).
+- /estimate/quality (diagnostic_msgs/DiagnosticArray): one status 'estimator_node: image
+  quality', OK while the image is like the training data, WARN when the guard flags it (its
+  score above the threshold); values ``score``, ``threshold``, ``flagged``.
+"""
 from __future__ import annotations
 
 import math
@@ -7,7 +20,15 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from geometry_msgs.msg import PointStamped
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import (
+    Point,
+    PointStamped,
+    Pose,
+    PoseArray,
+    PoseWithCovarianceStamped,
+    Quaternion,
+)
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 
@@ -22,6 +43,9 @@ from inflasense_common.stamps import to_ns
 from inflasense_features.features import blocks_to_features
 
 from .model import PositionModel
+from .shape import layer_slice, rotvec_deg_to_quat
+
+QUALITY_NAME = 'estimator_node: image quality'
 
 #: sim time: how far the plant may run ahead of the last message handled (s, 5 frames at 50 Hz)
 LOCKSTEP_LEAD_S = 0.1
@@ -35,9 +59,15 @@ class EstimatorConfig:
     axes: str = field(default='xyz', metadata={
         'description': "'xyz', or 'z' only (the paper's faster mode; x and y are NaN)"})
 
+    guard_threshold: float = field(default=0.0, metadata={
+        'description': "the guard's threshold on the quality score (0: the one learned in "
+                       'training, stored in the model file)'})
+
     def validate(self) -> None:
         check(bool(self.model_path), 'model_path', 'the path of a model file', self.model_path)
         check(self.axes in ('xyz', 'z'), 'axes', "'xyz' or 'z'", self.axes)
+        check(math.isfinite(self.guard_threshold) and self.guard_threshold >= 0.0,
+              'guard_threshold', '>= 0 (0: the model\'s own)', self.guard_threshold)
 
 
 class EstimatorNode(Node):
@@ -53,13 +83,31 @@ class EstimatorNode(Node):
         self.last_error = ''
         self._pub = self.create_publisher(PointStamped, '/estimate/position',
                                           qos('/estimate/position'))
+        self.shape = self.model.shape
+        self.guard = self.model.guard
+        self.threshold = (self.cfg.guard_threshold or self.guard.threshold
+                          if self.guard is not None else math.nan)
+        self.flagged = 0
+        self.last_score = math.nan
+        self.last_flagged = False
+        if self.shape is not None:
+            self._n_layers = (self.shape.n_outputs - 3) // 6
+            self._pose_pub = self.create_publisher(PoseWithCovarianceStamped, '/estimate/pose',
+                                                   qos('/estimate/pose'))
+            self._shape_pub = self.create_publisher(PoseArray, '/estimate/shape',
+                                                    qos('/estimate/shape'))
+        if self.guard is not None:
+            self._quality_pub = self.create_publisher(DiagnosticArray, '/estimate/quality',
+                                                      qos('/estimate/quality'))
         self.create_subscription(Image, '/features', self._on_features, qos('/features'))
         # lockstep: the plant may run this far ahead of the last message handled
         self.lockstep = LockstepReporter(self, state_lead_s=LOCKSTEP_LEAD_S)
         self.lockstep.join()
         self._diag = Diagnostics(self, self._status)
+        extra = ''.join([', shape and pose' if self.shape is not None else '',
+                         f', guard at {self.threshold:.3g}' if self.guard is not None else ''])
         self.get_logger().info(f'estimator_node ready: {self.cfg.model_path} '
-                               f'(S={self.model.S}, axes {self.model.axis_names})')
+                               f'(S={self.model.S}, axes {self.model.axis_names}{extra})')
 
     def _reject(self, why: str) -> None:
         self.rejected += 1
@@ -95,11 +143,68 @@ class EstimatorNode(Node):
             float(r_mm[self._cols[a]]) / 1000.0 if a in self._cols else math.nan
             for a in 'xyz')
         self._pub.publish(out)
+        if self.shape is not None or self.guard is not None:
+            Z = self.model.standardize(vec)
+            score = None if self.guard is None else float(self.guard.score(Z)[0])
+            if self.shape is not None:
+                y, sd = self.shape.predict(Z, score)
+                self._publish_shape(msg.header, y[0], sd[0])
+            if score is not None:
+                self._publish_quality(msg.header, score)
         self.rate.tick()
 
+    def _publish_shape(self, header: Any, y: np.ndarray, sd: np.ndarray) -> None:
+        n = self._n_layers
+        rv = np.stack([y[layer_slice(i)][3:] for i in range(n)])
+        quats = rotvec_deg_to_quat(rv)
+        arr = PoseArray()
+        arr.header = header
+        for i in range(n):
+            c = y[layer_slice(i)][:3] / 1000.0
+            q = quats[i]
+            arr.poses.append(Pose(position=Point(x=float(c[0]), y=float(c[1]), z=float(c[2])),
+                                  orientation=Quaternion(x=float(q[0]), y=float(q[1]),
+                                                         z=float(q[2]), w=float(q[3]))))
+        self._shape_pub.publish(arr)
+        pose = PoseWithCovarianceStamped()
+        pose.header = header
+        p = pose.pose.pose
+        p.position.x, p.position.y, p.position.z = (float(v) / 1000.0 for v in y[:3])
+        p.orientation = arr.poses[-1].orientation
+        lid = layer_slice(n - 1)
+        var = np.concatenate([(sd[:3] / 1000.0) ** 2, np.radians(sd[lid][3:]) ** 2])
+        cov = np.zeros(36)
+        cov[::7] = var
+        pose.pose.covariance = cov.tolist()
+        self._pose_pub.publish(pose)
+
+    def _publish_quality(self, header: Any, score: float) -> None:
+        flagged = not score <= self.threshold     # NaN is flagged too
+        self.last_score = score
+        self.last_flagged = flagged
+        self.flagged += flagged
+        st = DiagnosticStatus(level=DiagnosticStatus.WARN if flagged else DiagnosticStatus.OK,
+                              name=QUALITY_NAME,
+                              message='out of distribution' if flagged else 'in distribution')
+        st.values = [KeyValue(key='score', value=f'{score:.6g}'),
+                     KeyValue(key='threshold', value=f'{self.threshold:.6g}'),
+                     KeyValue(key='flagged', value='true' if flagged else 'false')]
+        out = DiagnosticArray()
+        out.header = header
+        out.status = [st]
+        self._quality_pub.publish(out)
+
     def _status(self) -> tuple[int, str, dict[str, Any]]:
-        return stream_status(self.rate, self.rejected, self.last_error,
-                             model=self.cfg.model_path, axes=self.cfg.axes)
+        extra: dict[str, Any] = {}
+        if self.guard is not None:
+            extra = {'guard_threshold': f'{self.threshold:.4g}',
+                     'quality_score': f'{self.last_score:.4g}', 'flagged': self.flagged}
+        level, text, values = stream_status(self.rate, self.rejected, self.last_error,
+                                            model=self.cfg.model_path, axes=self.cfg.axes,
+                                            shape=self.shape is not None, **extra)
+        if self.last_flagged and level == 0:
+            level, text = 1, 'the last image is out of distribution (guard)'
+        return level, text, values
 
 
 def main(args: list[str] | None = None) -> int:

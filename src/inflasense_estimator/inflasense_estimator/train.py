@@ -24,8 +24,25 @@ import numpy as np
 
 from inflasense_features.features import n_features
 
-from .dataset import Dataset
+from .dataset import Dataset, DatasetError
 from .model import AXES, PAPER_PARAMS, PositionModel, SvrParams, fit_model, make_pipeline_for
+from .shape import (
+    N_LAYERS,
+    OUTPUTS,
+    calibrate,
+    fit_guard,
+    fit_shape_head,
+    layer_slice,
+    output_names,
+    tilt_error_deg,
+)
+
+#: the shape head's kernel width at S = 3 (54 features; scaled by 54 / (6 S^2) like the SVRs'),
+#: its ridge and landmarks: the best of a comparison on a 9000-frame collect run
+#: (docs/estimator.md)
+SHAPE_GAMMA_S3 = 0.015
+SHAPE_ALPHA = 0.03
+SHAPE_LANDMARKS = 2000
 
 #: Multipliers of the paper's (eps, C, gamma) explored by ``--search``.
 #: 3 x 3 x 3 = 27 candidates halve to 9, 3 and one survivor (factor 3): only that one is
@@ -190,6 +207,8 @@ class TrainReport:
     features_s: float
     fit_s: float
     search: SearchResult | None = None
+    shape_cv: dict[str, Any] | None = None
+    shape_s: float = 0.0
 
     def text(self) -> str:
         lines = [f'trained on {self.data.summary()}']
@@ -205,6 +224,16 @@ class TrainReport:
                          f'{ax.support_vectors.shape[0]} support vectors')
         if self.search is not None:
             lines.append(self.search.table())
+        if self.shape_cv is not None:
+            cv = self.shape_cv
+            lines.append(f'shape head and guard {self.shape_s:.1f} s; out-of-fold (5 blocks in '
+                         f'time): poi RMSE ' + ' / '.join(f'{v:.2f}' for v in cv['poi_rmse_mm'])
+                         + ' mm, layer centres ' + ' / '.join(f'{v:.2f}' for v in
+                                                              cv['layer_rmse_mm'])
+                         + f' mm, lid tilt {cv["lid_tilt_rmse_deg"]:.2f} deg; guard threshold '
+                         f'{cv["guard_threshold"]:.3g}')
+        elif self.model.shape is None:
+            lines.append('no /mocap/shape in the bags: the model has no shape head and no guard')
         lines.append(f'model (S={self.model.S}) written to {self.model_path}')
         return '\n'.join(lines)
 
@@ -213,12 +242,14 @@ def train(bags: Sequence[str | Path], out: str | Path, *, S: int = 3, do_search:
           sizes: Sequence[int] = (1, 2, 3, 4), workers: int = 2, progress: bool = True,
           params: Mapping[str, SvrParams] | None = None,
           log: Callable[[str], None] | None = None,
-          cache_dir: str | Path | None = None) -> TrainReport:
+          cache_dir: str | Path | None = None, shape: bool = True,
+          calibration: Sequence[str | Path] = ()) -> TrainReport:
     """Read the bags, optionally search, fit and write the model file.
 
     With ``do_search`` the model gets the S and per-axis parameters with the best CV score and
     the search table is written beside it (``<model stem>_search.csv``); otherwise S and the
-    paper's parameters (gamma scaled for S != 3) are used.
+    paper's parameters (gamma scaled for S != 3) are used. ``calibration``: held-out bags (with
+    /mocap/shape) of other sessions for the shape head's intervals.
     """
     from .dataset import load_dataset
     out = Path(out)
@@ -245,5 +276,140 @@ def train(bags: Sequence[str | Path], out: str | Path, *, S: int = 3, do_search:
         meta['cv_rmse_mm'] = {a: r.rmse_mm for a, r in found.best[S].items()}
         meta['search_s'] = round(found.seconds, 1)
     model = fit_model(data.features[S], data.y_mm, S, params, n_jobs=workers, meta=meta)
+    cv = None
+    shape_s = 0.0
+    if calibration and not (shape and data.shape is not None):
+        raise DatasetError('calibration bags are for the shape head: the training bags need '
+                         '/mocap/shape')
+    if shape and data.shape is not None:
+        t1 = time.perf_counter()
+        held = []
+        for bag in calibration:
+            cal = load_dataset([bag], (S,), workers=workers, progress=progress,
+                               cache_dir=cache_dir)
+            if cal.shape is None:
+                raise DatasetError(f'{bag}: a calibration bag needs /mocap/shape')
+            held.append((cal.features[S], np.hstack([cal.y_mm, cal.shape])))
+        model, cv = fit_shape(model, data.features[S], np.hstack([data.y_mm, data.shape]),
+                              progress=progress, calibration=held)
+        shape_s = time.perf_counter() - t1
+        model.meta['shape_cv'] = cv
     model.save(out)
-    return TrainReport(out, model, data, features_s, float(model.meta['fit_s']), found)
+    return TrainReport(out, model, data, features_s, float(model.meta['fit_s']), found, cv,
+                       shape_s)
+
+
+#: pattern-feature combinations compared by ``train --compare-features``: (name, grid sizes,
+#: filters kept of G, A, D, E, C, M)
+FEATURE_COMBOS: tuple[tuple[str, tuple[int, ...], str], ...] = (
+    ('S=3, all six filters (the paper)', (3,), 'GADECM'),
+    ('S=2, all six', (2,), 'GADECM'),
+    ('S=4, all six', (4,), 'GADECM'),
+    ('S=2+3+4, all six', (2, 3, 4), 'GADECM'),
+    ('S=3, no edges (G A D E M)', (3,), 'GADEM'),
+    ('S=4, grey and threshold (G A)', (4,), 'GA'),
+)
+
+
+def combo_features(data: Dataset, sizes: Sequence[int], filters: str) -> np.ndarray:
+    """The feature columns of a combination: per grid size the kept filters' S x S blocks."""
+    from inflasense_features.features import FILTER_NAMES
+    parts = []
+    for s in sizes:
+        X = data.features[s]
+        for k, name in enumerate(FILTER_NAMES):
+            if name in filters:
+                parts.append(X[:, k * s * s:(k + 1) * s * s])
+    return np.hstack(parts)
+
+
+def compare_features(data: Dataset, combos=FEATURE_COMBOS, *, progress: bool = True
+                     ) -> list[dict[str, Any]]:
+    """Blocked 5-fold CV of the shape head per pattern-feature combination.
+
+    Each combination's features are standardized and the head's gamma scaled by 54 / (number
+    of features), as for the SVRs. Returns one row per combination.
+    """
+    from tqdm import tqdm
+    if data.shape is None:
+        raise DatasetError('comparing features needs /mocap/shape in the bags')
+    Y = np.hstack([data.y_mm, data.shape])
+    rows = []
+    for name, sizes, filters in tqdm(combos, desc='features', unit='combination',
+                                     disable=not progress, file=sys.stderr):
+        X = combo_features(data, sizes, filters)
+        std = X.std(axis=0)
+        Z = (X - X.mean(axis=0)) / np.where(std > 0, std, 1.0)
+        t0 = time.perf_counter()
+        _head, oof = fit_shape_head(Z, Y, gamma=SHAPE_GAMMA_S3 * n_features(3) / X.shape[1],
+                                    alpha=SHAPE_ALPHA, landmarks=SHAPE_LANDMARKS)
+        rows.append({'features': name, 'n_features': int(X.shape[1]),
+                     'seconds': round(time.perf_counter() - t0, 1), **shape_cv_summary(oof, Y)})
+    return rows
+
+
+def compare_table(rows: Sequence[dict[str, Any]]) -> str:
+    """The comparison as a Markdown table."""
+    lines = ['| features | n | poi x / y / z (mm) | layer centres, base up (mm) '
+             '| lid tilt (deg) |', '|---|---|---|---|---|']
+    for r in rows:
+        lines.append(f'| {r["features"]} | {r["n_features"]} | '
+                     + ' / '.join(f'{v:.2f}' for v in r['poi_rmse_mm']) + ' | '
+                     + ' / '.join(f'{v:.2f}' for v in r['layer_rmse_mm'])
+                     + f' | {r["lid_tilt_rmse_deg"]:.2f} |')
+    return '\n'.join(lines)
+
+
+def shape_cv_summary(oof: np.ndarray, Y: np.ndarray) -> dict[str, Any]:
+    """Out-of-fold errors of the shape head: poi RMSE per axis, each layer's 3-D centre RMSE,
+    the lid's tilt RMSE."""
+    err = oof - Y
+    n_layers = (Y.shape[1] - 3) // 6
+    lay = [float(np.sqrt(np.mean(np.sum(err[:, layer_slice(i)][:, :3] ** 2, axis=1))))
+           for i in range(n_layers)]
+    lid = layer_slice(n_layers - 1)
+    tilt = tilt_error_deg(oof[:, lid][:, 3:], Y[:, lid][:, 3:])
+    return {'poi_rmse_mm': [float(v) for v in np.sqrt(np.mean(err[:, :3] ** 2, axis=0))],
+            'layer_rmse_mm': lay, 'lid_tilt_rmse_deg': float(np.sqrt(np.mean(tilt ** 2)))}
+
+
+def fit_shape(model: PositionModel, X: np.ndarray, Y: np.ndarray, *, progress: bool = True,
+              gamma: float | None = None, alpha: float = SHAPE_ALPHA,
+              landmarks: int = SHAPE_LANDMARKS,
+              calibration: Sequence[tuple[np.ndarray, np.ndarray]] = ()
+              ) -> tuple[PositionModel, dict[str, Any]]:
+    """``model`` with a shape head and a guard fitted on raw features X and targets Y
+    (poi mm, then per layer centre mm and rotation vector deg, as :data:`OUTPUTS`).
+
+    ``calibration``: (X, Y) of held-out runs of other sessions for the intervals (besides the
+    training run's out-of-fold errors).
+
+    Returns:
+        (the model, the out-of-fold summary for the report and the model file).
+    """
+    from tqdm import tqdm
+    n_layers = (Y.shape[1] - 3) // 6
+    if Y.shape[1] != 3 + 6 * n_layers or n_layers < 1:
+        raise ValueError(f'shape targets: {Y.shape[1]} columns, expected 3 + 6 per layer')
+    outputs = OUTPUTS if n_layers == N_LAYERS else output_names(n_layers)
+    Z = model.standardize(X)
+    g = SHAPE_GAMMA_S3 * n_features(3) / n_features(model.S) if gamma is None else gamma
+    folds = 5
+    with tqdm(total=folds + 1, desc='shape head', unit='fit', disable=not progress,
+              file=sys.stderr, leave=False) as bar:
+        head, oof = fit_shape_head(Z, Y, gamma=g, alpha=alpha, landmarks=landmarks,
+                                   folds=folds, outputs=outputs, progress=bar.update)
+    guard, guard_oof = fit_guard(Z, folds=folds)
+    held = []
+    for Xc, Yc in calibration:
+        Zc = model.standardize(Xc)
+        held.append((head.predict(Zc)[0] - Yc, guard.score(Zc)))
+    intervals = calibrate(head, oof - Y, guard_oof, held)
+    cv = shape_cv_summary(oof, Y)
+    cv.update({'guard_threshold': guard.threshold,
+               'guard_oof_median': float(np.median(guard_oof)),
+               'interval_q90': [float(v) for v in head.q90], 'intervals': intervals})
+    meta = dict(model.meta)
+    meta['train_range_mm'] = {a: [float(Y[:, i].min()), float(Y[:, i].max())]
+                              for i, a in enumerate('xyz')}
+    return PositionModel(model.S, model.mean, model.std, model.axes, meta, head, guard), cv

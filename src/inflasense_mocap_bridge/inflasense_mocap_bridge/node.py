@@ -3,9 +3,13 @@
 The backend (``sim``, ``vicon``) gives frames in the mocap world; the node applies the static
 transform world -> inflasense_base (parameters ``base_origin_m``, ``base_quat_xyzw``: the pose of
 the base in the world, see :mod:`inflasense_mocap_bridge.transform`) and publishes
-geometry_msgs/PoseStamped stamped with the frame's capture time. The backend is read in a thread
-of the node's own. Occluded frames are not published (counted in /diagnostics). With
-``backend: sim`` the node subscribes /sim/state and feeds it to the sim backend.
+geometry_msgs/PoseStamped stamped with the frame's capture time. When the frame carries the poses
+of the fabric layers (the sim backend always; the vicon backend with ``shape_subjects``), it
+publishes them too, transformed alike, as geometry_msgs/PoseArray on /mocap/shape (base up, lid
+last, the header of the /mocap/pose message; an occluded layer's pose NaN). The backend is read
+in a thread of the node's own. Occluded frames (of the main subject) are not published (counted
+in /diagnostics). With ``backend: sim`` the node subscribes /sim/state and feeds it to the sim
+backend.
 """
 from __future__ import annotations
 
@@ -24,6 +28,7 @@ from inflasense_common.lockstep import LockstepReporter
 from inflasense_common.messages import pose_stamped
 from inflasense_common.node_main import run_node
 from inflasense_common.params import check, declare_config
+from inflasense_common.stamps import fill_stamp
 
 from .backends import BACKENDS, MocapSample
 
@@ -44,6 +49,9 @@ class MocapConfig:
     subject: str = field(default='inflasense', metadata={'description': 'vicon: subject name'})
     segment: str = field(default='', metadata={
         'description': "vicon: segment name ('' = the subject's root segment)"})
+    shape_subjects: tuple[str, ...] = field(default=(), metadata={
+        'description': 'vicon: one subject per fabric layer, base up, lid last, for /mocap/shape '
+                       '(empty: no /mocap/shape)'})
     latency_compensation: bool = field(default=True, metadata={
         'description': 'vicon: stamp = receive time - GetLatencyTotal'})
     vicon_client: str = field(default='motioncapture', metadata={
@@ -64,6 +72,10 @@ class MocapConfig:
               'vicon_latency_s', 'in [0, 1) s', self.vicon_latency_s)
         check(math.isfinite(self.vicon_restart_s) and self.vicon_restart_s > 0.0,
               'vicon_restart_s', '> 0 s', self.vicon_restart_s)
+        names = list(self.shape_subjects)
+        check(all(isinstance(n, str) and n.strip() for n in names)
+              and len(set(names)) == len(names), 'shape_subjects',
+              'distinct, non-empty Vicon subject names', self.shape_subjects)
 
 
 def base_transform(cfg: MocapConfig) -> Callable[[MocapSample], MocapSample]:
@@ -82,8 +94,40 @@ def pose_msg(sample: MocapSample, frame_id: str = FRAME_BASE) -> Any:
     return pose_stamped(sample.stamp_ns, frame_id, sample.position, sample.orientation)
 
 
+def shape_msg(sample: MocapSample, frame_id: str = FRAME_BASE) -> Any | None:
+    """geometry_msgs/PoseArray of a sample's layers (already in ``frame_id``), header as
+    :func:`pose_msg`'s; None when the sample carries no shape."""
+    if sample.shape is None:
+        return None
+    from geometry_msgs.msg import Pose, PoseArray
+    msg = PoseArray()
+    fill_stamp(msg.header.stamp, sample.stamp_ns)
+    msg.header.frame_id = frame_id
+    for position, orientation in sample.shape:
+        pose = Pose()
+        p, q = pose.position, pose.orientation
+        p.x, p.y, p.z = (float(v) for v in position)
+        q.x, q.y, q.z, q.w = (float(v) for v in orientation)
+        msg.poses.append(pose)
+    return msg
+
+
+class _PosePublishers:
+    """/mocap/pose and, when a frame has one, /mocap/shape, as one publisher of the read loop
+    (the pose first: a consumer of both has the pose when the shape of its frame arrives)."""
+
+    def __init__(self, pose: Any, shape: Any) -> None:
+        self.pose, self.shape = pose, shape
+
+    def publish(self, msgs: tuple[Any, Any | None]) -> None:
+        pose, shape = msgs
+        self.pose.publish(pose)
+        if shape is not None:
+            self.shape.publish(shape)
+
+
 class MocapNode(Node):
-    """Reads the backend in its own thread and publishes /mocap/pose."""
+    """Reads the backend in its own thread and publishes /mocap/pose and /mocap/shape."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('mocap_node', **kwargs)
@@ -94,8 +138,10 @@ class MocapNode(Node):
         # lockstep: the plant may run this far ahead of the last state measured
         self.lockstep = LockstepReporter(self, state_lead_s=0.1,
                                          sim_state=self.cfg.backend == 'sim')
-        from geometry_msgs.msg import PoseStamped
-        pub = self.create_publisher(PoseStamped, '/mocap/pose', qos('/mocap/pose'))
+        from geometry_msgs.msg import PoseArray, PoseStamped
+        pub = _PosePublishers(
+            self.create_publisher(PoseStamped, '/mocap/pose', qos('/mocap/pose')),
+            self.create_publisher(PoseArray, '/mocap/shape', qos('/mocap/shape')))
         self._reader = DriverReadLoop(self, self.backend, pub, self._to_msg, name='mocap_read',
                                       lockstep=self.lockstep)
         self.backend.open()
@@ -106,11 +152,12 @@ class MocapNode(Node):
     def _bad_state(self, reason: str) -> None:
         self._reader.report(reason)
 
-    def _to_msg(self, sample: MocapSample) -> Any | None:
+    def _to_msg(self, sample: MocapSample) -> tuple[Any, Any | None] | None:
         if sample.occluded:
             self._occluded += 1
             return None
-        return pose_msg(self.transform(sample), self.cfg.frame_id)
+        sample = self.transform(sample)
+        return pose_msg(sample, self.cfg.frame_id), shape_msg(sample, self.cfg.frame_id)
 
     def _diagnostics(self) -> tuple[int, str, dict[str, Any]]:
         rate, values = self._reader.values(occluded=self._occluded)

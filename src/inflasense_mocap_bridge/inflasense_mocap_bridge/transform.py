@@ -60,9 +60,13 @@ class WorldToBase:
         return (float(r[0]), float(r[1]), float(r[2]), float(r[3]))
 
     def apply(self, sample: MocapSample) -> MocapSample:
-        """The sample in ``inflasense_base`` (stamp, occlusion and frame number kept)."""
+        """The sample in ``inflasense_base``, its layers' poses too (stamp, occlusion and frame
+        number kept)."""
+        shape = sample.shape
+        if shape is not None:
+            shape = tuple((self.point(p), self.orientation(q)) for p, q in shape)
         return sample._replace(position=self.point(sample.position),
-                               orientation=self.orientation(sample.orientation))
+                               orientation=self.orientation(sample.orientation), shape=shape)
 
     @classmethod
     def from_collapsed(cls, position_m: Iterable[float], orientation_xyzw: Iterable[float],

@@ -31,6 +31,9 @@ Model, and why:
   MJPEG 8x8 block artefacts via ``cv2.imencode`` [S: the camera streams MJPEG at 100 fps];
   frame-to-frame LED flicker and a tiny in-plane jitter of each sheet
   (fabric flutter) [A].
+* Faults (:mod:`inflasense_sim.faults`, carried in the state's nuisance vector): an LED of the
+  ring dark, a smeared lens (blur, a wide halo of scattered light and the veil of the LEDs'
+  light on the film), the camera slipped in its seat [A, docs/simulator.md].
 
 Speed: per-pixel rays are precomputed; per frame the ray-plane and ray-cone intersections run
 on a ``grid_step``-coarse grid (texture coordinates, shading and the signed distance to each
@@ -52,8 +55,26 @@ import cv2
 import numpy as np
 
 from . import pattern
-from .nuisance import LED_GAIN, LID_PRESS, LID_TWIST, SHEET_FIELDS
-from .state import N_BELLOWS, LayerPose, SimState
+from .faults import (
+    LED_DARK,
+    LED_LOSS,
+    SHIFT_DX,
+    SHIFT_DY,
+    SHIFT_TILT_X,
+    SHIFT_TILT_Y,
+    SMEAR,
+)
+from .nuisance import (
+    LED_GAIN,
+    LID_PRESS,
+    LID_TWIST,
+    SEAT_DX,
+    SEAT_DY,
+    SEAT_TILT_X,
+    SEAT_TILT_Y,
+    SHEET_FIELDS,
+)
+from .state import FAULT_AT, N_BELLOWS, RIG_AT, LayerPose, SimState
 
 # --- camera [S/D, docs/simulator.md] -------------------------------------------------------------
 #: Kannala-Brandt coefficients of a published ELP 180 deg calibration (1920x1080) [S].
@@ -109,6 +130,19 @@ POI_ABOVE_LID_M = 0.005
 MIN_LAYER_Z_M = 0.0005
 #: Colour of the grey scene on a colour sensor, B, G, R gains [A: cool-white LEDs].
 BGR_GAINS = (1.04, 1.0, 0.95)
+# --- a smeared lens (the ``smear`` fault, :mod:`inflasense_sim.faults`), at full strength ------
+#: Blur of what passes the film, 1 sigma (px) [A: a fingerprint's ridges and droplets defocus
+#: by a few pixels].
+SMEAR_BLUR_PX = 2.5
+#: Fraction of the light the film scatters into a wide halo, and the halo's width, 1 sigma (px)
+#: [A: the veiling glare of a greasy or fogged lens takes 20-50 % of the light over tens of
+#: degrees].
+SMEAR_SCATTER = 0.4
+SMEAR_HALO_PX = 40.0
+#: The veil of LED light the film scatters straight into the lens, relative to the exposure's
+#: reference (white paint at 50 mm) [D/A: the film is ~14 mm from the LEDs, the paint 50 mm,
+#: so the film is lit ~10 times brighter; scattering ~1.5 % of it into the lens gives ~15 %].
+SMEAR_VEIL = 0.15
 
 _LIGHTMAP_N = 32                 # light map samples per side (4.5 mm on a 140 mm sheet)
 _NOISE_MARGIN = 32               # noise bank margin (px) for per-frame shifts
@@ -205,12 +239,13 @@ def _atlas(pattern_seed: int, mm_per_px: float) -> tuple[np.ndarray, tuple, tupl
     return atlas, tuple(o0), tuple(o1), s0, s1
 
 
-def _nuisance_parts(state: SimState) -> tuple[np.ndarray, np.ndarray]:
-    """The state's nuisances: per sheet (slip x, y, twist, wrinkle depth) and the rest (the
-    camera seat dx, dy, tilt_x, tilt_y, the lid twist, the LED level - 1, the grip's push)."""
+def _nuisance_parts(state: SimState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The state's nuisances: per sheet (slip x, y, twist, wrinkle depth), the rig's (offsets
+    ``nuisance.SEAT_DX`` ... ``LID_PRESS``) and the fault block (offsets of
+    :mod:`inflasense_sim.faults`)."""
     nu = np.asarray(state.nuisance, dtype=np.float64)
-    k = N_BELLOWS * SHEET_FIELDS
-    return nu[:k].reshape(N_BELLOWS, SHEET_FIELDS), nu[k:]
+    return (nu[:RIG_AT].reshape(N_BELLOWS, SHEET_FIELDS), nu[RIG_AT:FAULT_AT],
+            nu[FAULT_AT:])
 
 
 class FisheyeRenderer:
@@ -345,10 +380,15 @@ class FisheyeRenderer:
         out = []
         z_prev = 0.0
         n = len(state.layers)
-        sheets, seat = _nuisance_parts(state)
+        sheets, seat, fault = _nuisance_parts(state)
+        dx, dy = seat[SEAT_DX], seat[SEAT_DY]
+        tx, ty = seat[SEAT_TILT_X], seat[SEAT_TILT_Y]
+        if fault[SHIFT_DX:SHIFT_TILT_Y + 1].any():     # the camera slipped out of its seat
+            dx, dy = dx + fault[SHIFT_DX], dy + fault[SHIFT_DY]
+            tx, ty = tx + fault[SHIFT_TILT_X], ty + fault[SHIFT_TILT_Y]
         # base -> camera: the seat's offset and tilt (play), then the camera's turn in it
-        R_cam = self._R_mount @ rotation(seat[2], seat[3]).T
-        d_cam = np.array([seat[0], seat[1], 0.0])
+        R_cam = self._R_mount @ rotation(tx, ty).T
+        d_cam = np.array([dx, dy, 0.0])
         for i, lay in enumerate(state.layers):
             lid = i == n - 1
             z = max(lay.z, z_prev + MIN_LAYER_Z_M, MIN_LAYER_Z_M * (i + 1))
@@ -368,11 +408,13 @@ class FisheyeRenderer:
             z_prev = z
         return out
 
-    def _light_maps(self, geoms: list[_LayerGeom]) -> np.ndarray:
+    def _light_maps(self, geoms: list[_LayerGeom],
+                    led_flux: np.ndarray | None = None) -> np.ndarray:
         """Irradiance (I0 = 1) on every sheet at flat-sheet grid points: (n, N, N) float32.
 
         A ray from an LED reaches sheet k only through every cut-out below it (the cut-out rims
         cast the only shadows of a ring co-planar with the lens). All sheets in one batch.
+        ``led_flux``: each LED's flux relative to I0 (N_LEDS; default all 1).
         """
         n = len(geoms)
         rc = np.array([g.rc for g in geoms], np.float32)[:, None]
@@ -424,6 +466,8 @@ class FisheyeRenderer:
             with np.errstate(invalid='ignore'):
                 blocked = (u > 0) & (u < 1) & (hx * hx + hy * hy >= np.float32(gj.rc ** 2))
             np.copyto(e[j + 1:], 0.0, where=blocked)
+        if led_flux is not None:
+            e *= np.asarray(led_flux, np.float32)
         e = e.sum(axis=2)
         e += np.float32(INTERREFLECTION) * e[:, self._lm_on_sheet].mean(axis=1, keepdims=True)
         return e.reshape(n, _LIGHTMAP_N, _LIGHTMAP_N)
@@ -507,9 +551,13 @@ class FisheyeRenderer:
             flicker = 1.0 + LED_FLICKER * float(rng.standard_normal())
         sc = np.float32((_LIGHTMAP_N - 1) / (2 * self.outer_r))
         off = np.float32(self.outer_r) * sc
-        lms = self._light_maps(geoms)
+        sheets, seat, fault = _nuisance_parts(state)
+        led_flux = None
+        if fault[LED_LOSS] > 0.0:                      # an LED of the ring failed
+            led_flux = np.ones(N_LEDS)
+            led_flux[int(round(fault[LED_DARK])) % N_LEDS] -= min(fault[LED_LOSS], 1.0)
+        lms = self._light_maps(geoms, led_flux)
         n = len(geoms)
-        sheets, seat = _nuisance_parts(state)
         flicker *= 1.0 + seat[LED_GAIN]               # the LEDs' level
         # the fabric's slip on each sheet (in the sheet's own frame, whose axes are the base's
         # for an untilted layer however the camera is turned), and the grip's twist shared out
@@ -572,6 +620,21 @@ class FisheyeRenderer:
         e *= self._gain
         return e
 
+    def _smeared(self, e: np.ndarray, s: float) -> np.ndarray:
+        """The signal ``e`` (electrons) through a smeared lens of strength ``s`` (0..1): blurred,
+        part of it scattered into a wide halo, and the veil of the LEDs' light on the film."""
+        core = cv2.GaussianBlur(e, (0, 0), SMEAR_BLUR_PX * s)
+        # the halo on an eighth of the resolution: a blur tens of pixels wide is smooth
+        q = 8
+        small = cv2.resize(e, (self.width // q, self.height // q), interpolation=cv2.INTER_AREA)
+        small = cv2.GaussianBlur(small, (0, 0), SMEAR_HALO_PX / q)
+        halo = cv2.resize(small, (self.width, self.height), interpolation=cv2.INTER_LINEAR)
+        a = np.float32(SMEAR_SCATTER * s)
+        out = core * (np.float32(1.0) - a) + halo * a
+        veil = np.float32(SMEAR_VEIL * s * EXPOSURE_REF_FILL * FULL_WELL_E)
+        out += self._gain * veil
+        return out
+
     def render(self, state: SimState, rng: np.random.Generator | None = None,
                encoding: str = 'mono8') -> np.ndarray:
         """One camera frame of ``state``.
@@ -594,6 +657,9 @@ class FisheyeRenderer:
         e = self.expected_electrons(state, rng)
         # optics: the lens blurs by about a pixel (also anti-aliases the sheet edges)
         e = cv2.GaussianBlur(e, (5, 5), 0.7)
+        smear = state.nuisance[FAULT_AT + SMEAR]
+        if smear > 0.0:
+            e = self._smeared(e, min(float(smear), 1.0))
         if rng is not None:
             m = _NOISE_MARGIN
             oy, ox, oy2, ox2 = (int(v) for v in rng.integers(0, m + 1, 4))

@@ -2,9 +2,9 @@
 
 The plant runs its scenario at 1 kHz; at each stream's rate the same sensor models and the same
 message builders as the live nodes turn the state into messages: /camera/image_raw and
-/camera/camera_info (the renderer), /mocap/pose (200 Hz), /tof/range (50 Hz), /sim/state,
-/sim/pose and /sim/pressure (200 Hz). Header stamps are capture times on a fixed epoch (the
-same bag for the same arguments); the log time of every message is its stamp. Frames are
+/camera/camera_info (the renderer), /mocap/pose and /mocap/shape (200 Hz), /tof/range (50 Hz),
+/sim/state, /sim/pose and /sim/pressure (200 Hz). Header stamps are capture times on a fixed
+epoch (the same bag for the same arguments); the log time of every message is its stamp. Frames are
 rendered in a worker pool with one seed per frame, so the result does not depend on the number
 of workers. A small ``generate.json`` beside the bag's metadata says what was generated
 (scenario, seed, the undisturbed span of ``lateral``).
@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from inflasense_bag.bagio import BagWriter
+from inflasense_bag.bagio import BagError, BagReader, BagWriter
 from inflasense_camera.calibration import CameraCalibration, fill_camera_info
 from inflasense_camera.config import CameraConfig
 from inflasense_common.errors import InflasenseError
@@ -37,6 +37,7 @@ from inflasense_mocap_bridge.node import MocapConfig, base_transform, pose_msg
 from inflasense_tof.backends import RangeReading
 from inflasense_tof.node import TofConfig, range_msg
 
+from .faults import FaultError, check_fault
 from .nuisance import NuisanceParams, describe, parse_nuisances
 from .scenarios import SCENARIOS, Simulation, with_nuisance
 from .state import STATE_BATCH, STATE_LABEL
@@ -65,6 +66,8 @@ class GenerateSpec:
     state_rate_hz: float = 200.0   # /sim/state, /sim/pose, /sim/pressure as sim_node
     encoding: str = 'mono8'
     nuisances: str = 'all'         # the rig's nuisances (inflasense_sim.nuisance)
+    fault: str = ''                # an unseen condition (inflasense_sim.faults); '': none
+    fault_at_s: float = 0.0        # from this time of the run (s)
 
     def validate(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -79,6 +82,10 @@ class GenerateSpec:
         if self.encoding not in ('mono8', 'bgr8'):
             raise GenerateError(f"encoding must be 'mono8' or 'bgr8', got {self.encoding!r}")
         parse_nuisances(self.nuisances)
+        try:
+            check_fault(self.fault, self.fault_at_s)
+        except FaultError as exc:
+            raise GenerateError(str(exc)) from None
 
     @property
     def duration_s(self) -> float:
@@ -89,6 +96,7 @@ TOPICS = {
     '/camera/image_raw': 'sensor_msgs/msg/Image',
     '/camera/camera_info': 'sensor_msgs/msg/CameraInfo',
     '/mocap/pose': 'geometry_msgs/msg/PoseStamped',
+    '/mocap/shape': 'geometry_msgs/msg/PoseArray',
     '/tof/range': 'sensor_msgs/msg/Range',
     '/sim/state': 'std_msgs/msg/Float64MultiArray',
     '/sim/pose': 'geometry_msgs/msg/PoseStamped',
@@ -113,6 +121,8 @@ class _Streams:
     """Sensor models and message builders of one worker: the nodes' own builders."""
 
     def __init__(self, spec: GenerateSpec, renderer: Any) -> None:
+        from inflasense_mocap_bridge.node import shape_msg
+
         from .mocap_model import MocapModel
         from .node import pressure_msg, sim_pose_msg, state_msg
         from .plant import PlantParams
@@ -127,7 +137,7 @@ class _Streams:
         self.tof = TofModel(TofParams(max_convergence_ms=self.tof_cfg.max_convergence_ms))
         self.mocap = MocapModel(seed=spec.seed)
         self.to_base = base_transform(self.moc_cfg)
-        self.MocapSample, self.pose_msg = MocapSample, pose_msg
+        self.MocapSample, self.pose_msg, self.shape_msg = MocapSample, pose_msg, shape_msg
         self.RangeReading, self.range_msg = RangeReading, range_msg
         self.pressure_msg, self.sim_pose_msg = pressure_msg, sim_pose_msg
         self.state_msg = state_msg
@@ -159,10 +169,12 @@ def _frame_job(index: int, snaps: list[tuple]) -> tuple[list[tuple[str, int, byt
     """
     from rclpy.serialization import serialize_message
 
+    from .mocap_model import SHAPE_STREAM
     from .plant import build_state
     w = _WORKER['streams']
     seed = w.spec.seed
     tof_rng, moc_rng = frame_rng(seed, index, 0x70F), frame_rng(seed, index, 0xF1C0)
+    shape_rng = frame_rng(seed, index, SHAPE_STREAM)
     out: list[tuple[str, int, bytes]] = []
     status: dict[int, int] = {}
     st = None
@@ -186,8 +198,10 @@ def _frame_job(index: int, snaps: list[tuple]) -> tuple[list[tuple[str, int, byt
             flush_states()                 # log time order: the states before this stream
         if 'mocap' in kinds:
             pos, quat = w.mocap.measure(st, moc_rng)
-            sample = w.to_base(w.MocapSample(pos, quat, t_ns, False, 0))
-            msgs.append(('/mocap/pose', w.pose_msg(sample, w.moc_cfg.frame_id)))
+            shape = w.mocap.measure_shape(st, shape_rng)
+            sample = w.to_base(w.MocapSample(pos, quat, t_ns, False, 0, shape))
+            msgs += [('/mocap/pose', w.pose_msg(sample, w.moc_cfg.frame_id)),
+                     ('/mocap/shape', w.shape_msg(sample, w.moc_cfg.frame_id))]
         if 'tof' in kinds:
             m = w.tof.measure(st, tof_rng)
             status[m.status] = status.get(m.status, 0) + 1
@@ -222,7 +236,8 @@ def _period_ns(hz: float) -> float:
 def _simulation(spec: GenerateSpec, params: NuisanceParams | None = None) -> Simulation:
     enabled = parse_nuisances(spec.nuisances)
     params = replace(params, enabled=enabled) if params else NuisanceParams(enabled=enabled)
-    return Simulation(spec.scenario, spec.seed, nuisances=params)
+    return Simulation(spec.scenario, spec.seed, nuisances=params, fault=spec.fault,
+                      fault_at_s=spec.fault_at_s)
 
 
 def _simulate(spec: GenerateSpec, nuisance_params: NuisanceParams | None = None
@@ -349,6 +364,8 @@ def generate(out: str | Path, spec: GenerateSpec,
             **sim_probe.scenario.metadata()}
     if 'undisturbed_until_s' in meta:
         meta['undisturbed_until_ns'] = EPOCH_NS + int(meta['undisturbed_until_s'] * 1e9)
+    if spec.fault:
+        meta['fault_at_ns'] = EPOCH_NS + int(round(spec.fault_at_s * 1e9))
     (out / META_FILE).write_text(json.dumps(meta, indent=2) + '\n')
     return {'path': str(out), 'counts': counts, 'seconds': elapsed,
             'frames_per_s': spec.frames / elapsed if elapsed > 0 else float('inf'),
@@ -371,17 +388,25 @@ def _mount_yaw(factory: Callable[[int], Any]) -> float | None:
 
 def made_by_this_simulator(bag: str | Path) -> bool:
     """Whether ``bag``'s ``generate.json`` says it was generated with this state layout, these
-    nuisance strengths and this camera turn (scripts reuse such a bag instead of generating it
-    again)."""
+    nuisance strengths and this camera turn, and the bag holds every topic generate writes now
+    (/mocap/shape, say, which older data sets lack): scripts reuse such a bag instead of
+    generating it again."""
     try:
         meta = json.loads((Path(bag) / META_FILE).read_text())
     except (OSError, ValueError):
         return False
     strengths = {k: v for k, v in asdict(NuisanceParams()).items() if k != 'enabled'}
     from .camera_model import MOUNT_YAW_RAD
-    return (meta.get('state_label') == STATE_LABEL
+    if not (meta.get('state_label') == STATE_LABEL
             and meta.get('nuisance_strengths') == json.loads(json.dumps(strengths))
-            and meta.get('camera_mount_yaw_rad') == MOUNT_YAW_RAD)
+            and meta.get('camera_mount_yaw_rad') == MOUNT_YAW_RAD):
+        return False
+    try:
+        with BagReader(bag) as reader:
+            topics = reader.topics
+    except BagError:
+        return False
+    return all(topics.get(t, ('', 0))[0] == typ for t, typ in TOPICS.items())
 
 
 __all__ = ['EPOCH_NS', 'META_FILE', 'TOPICS', 'GenerateError', 'GenerateSpec',

@@ -7,6 +7,13 @@ reconstructed marker-frame centre, fixed for a seed) [S], frame-to-frame variabi
 0.025 mm (white jitter) [S], and an end-to-end latency of ~6.5 ms [S: comparable 200 Hz system,
 6-7 ms]. The world frame is ``inflasense_base`` moved by ``world_from_base`` (default identity,
 so mocap_node's default transform maps it back exactly).
+
+It measures every fabric layer too (:meth:`MocapModel.measure_shape`, /mocap/shape): on the rig
+each ring carries a small rigid marker set of its own (docs/hardware.md), tracked like the marker
+frame, so each layer gets the same figures: a static bias of its own (one per layer, fixed for a
+seed) and the same jitter. A layer's true pose (:func:`true_shape`) is the centre of its cut-out
+(the lid's centre for the last) with the orientation of its tilts; the lid's is ``SimState.quat``,
+which carries the grip's twist.
 """
 from __future__ import annotations
 
@@ -15,9 +22,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .state import SimState
+from .plant import _quat_from_tilts  # the plant's own: a ring's orientation built as the lid's
+from .state import N_BELLOWS, SimState
 
 RATE_HZ = 200.0                   # [S] Vicon T40-S as used in the paper
+#: seed-sequence key of the layers' jitter stream (the sim backend's and generate's)
+SHAPE_STREAM = 0x5A9E
 
 
 @dataclass(frozen=True)
@@ -50,6 +60,24 @@ def _rotate(q: tuple[float, ...], v: np.ndarray) -> np.ndarray:
     return r @ v
 
 
+#: one pose: position (m), orientation (x, y, z, w)
+Pose = tuple[tuple[float, float, float], tuple[float, float, float, float]]
+
+
+def true_shape(state: SimState) -> tuple[Pose, ...]:
+    """The true pose of every layer of ``state`` in ``inflasense_base``, base up, lid last.
+
+    A ring's orientation is that of its tilts (as the plant builds the lid's); the lid's is
+    ``state.quat``, which includes the grip's twist about the lid's axis.
+    """
+    out: list[Pose] = []
+    last = len(state.layers) - 1
+    for i, lay in enumerate(state.layers):
+        quat = state.quat if i == last else _quat_from_tilts(lay.tilt_x, lay.tilt_y)
+        out.append(((lay.x, lay.y, lay.z), tuple(float(c) for c in quat)))  # type: ignore[arg-type]
+    return tuple(out)
+
+
 class MocapModel:
     """Vicon frames of the marker frame on a :class:`SimState`.
 
@@ -64,19 +92,37 @@ class MocapModel:
         # a bias vector whose components have mean |.| = static MAE (half-normal mean
         # sigma*sqrt(2/pi) = MAE)
         self.bias_m = rng.normal(0.0, self.p.static_mae_m * math.sqrt(math.pi / 2), 3)
+        # the layers' marker sets: a bias of their own each, from a stream of their own (the
+        # marker frame's bias above stays what it was for the seed)
+        layer_rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x7C1]))
+        self.layer_bias_m = layer_rng.normal(
+            0.0, self.p.static_mae_m * math.sqrt(math.pi / 2), (N_BELLOWS, 3))
 
-    def measure(self, state: SimState, rng: np.random.Generator
-                ) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
-        """(position (m), orientation (x, y, z, w)) of the marker frame in the mocap world."""
+    def _observe(self, position: tuple[float, ...], quat: tuple[float, ...], bias: np.ndarray,
+                 rng: np.random.Generator) -> Pose:
+        """One rigid marker set at ``position``, ``quat`` (base frame), seen in the mocap world."""
         p = self.p
-        pos = np.asarray(state.poi, dtype=float) + self.bias_m + rng.normal(0.0, p.jitter_m, 3)
+        pos = np.asarray(position, dtype=float) + bias + rng.normal(0.0, p.jitter_m, 3)
         dq = rng.normal(0.0, p.jitter_rad / 2.0, 3)
-        q = _quat_mul(state.quat, (float(dq[0]), float(dq[1]), float(dq[2]), 1.0))
+        q = _quat_mul(quat, (float(dq[0]), float(dq[1]), float(dq[2]), 1.0))
         n = math.sqrt(sum(c * c for c in q))
         q = tuple(c / n for c in q)
         world = _rotate(p.world_quat_xyzw, pos) + np.asarray(p.world_origin_m)
         qw = _quat_mul(p.world_quat_xyzw, q)
         return (float(world[0]), float(world[1]), float(world[2])), qw
 
+    def measure(self, state: SimState, rng: np.random.Generator) -> Pose:
+        """(position (m), orientation (x, y, z, w)) of the marker frame in the mocap world."""
+        return self._observe(state.poi, state.quat, self.bias_m, rng)
 
-__all__ = ['MocapModel', 'MocapParams', 'RATE_HZ']
+    def measure_shape(self, state: SimState, rng: np.random.Generator) -> tuple[Pose, ...]:
+        """The pose of every layer (:func:`true_shape`) in the mocap world, base up, lid last.
+
+        Draws from ``rng`` only: give it a stream of its own to leave the marker frame's
+        measurements as they are without the layers.
+        """
+        return tuple(self._observe(pos, quat, self.layer_bias_m[i], rng)
+                     for i, (pos, quat) in enumerate(true_shape(state)))
+
+
+__all__ = ['MocapModel', 'MocapParams', 'Pose', 'RATE_HZ', 'SHAPE_STREAM', 'true_shape']

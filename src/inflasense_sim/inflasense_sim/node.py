@@ -19,6 +19,10 @@ and exits.
 ``lockstep: false`` (the node's default, and ``launch --realtime``): the plant runs against the
 wall clock (hardware in the loop, latency benchmarks); stamps are the wall time of the state,
 and the graph's nodes stay on the wall clock.
+
+``fault`` (with ``fault_at_s``) switches on an unseen condition (:mod:`inflasense_sim.faults`)
+at that sim time: the camera-side faults travel in /sim/state's nuisance vector, so camera_node's
+sim backend draws them as ``generate`` does.
 """
 from __future__ import annotations
 
@@ -50,6 +54,7 @@ from inflasense_common.node_main import run_node
 from inflasense_common.params import check, declare_config
 from inflasense_common.stamps import fill_stamp
 
+from .faults import FAULTS
 from .nuisance import NUISANCES, NuisanceError, NuisanceParams, parse_nuisances
 from .scenarios import SCENARIOS, Simulation
 from .state import STATE_BATCH, STATE_LABEL, STATE_LEN, SimState
@@ -97,6 +102,11 @@ class SimConfig:
     stall_warn_s: float = field(default=5.0, metadata={
         'description': 'lockstep: warn (naming who it waits for) after this long without '
                        'progress (s, wall)'})
+    fault: str = field(default='', metadata={
+        'description': "an unseen condition from fault_at_s on, never in training data: '' "
+                       '(none) | led_failure | smear | mount_shift | overpush'})
+    fault_at_s: float = field(default=0.0, metadata={
+        'description': 'sim time (s) from which the fault is on'})
 
     def validate(self) -> None:
         check(self.scenario in SCENARIOS, 'scenario', f'one of {", ".join(SCENARIOS)}',
@@ -111,6 +121,10 @@ class SimConfig:
         except NuisanceError:
             check(False, 'nuisances', 'all, none or a list of ' + ', '.join(NUISANCES),
                   self.nuisances)
+        check(self.fault in ('', *FAULTS), 'fault', "'' or one of " + ', '.join(FAULTS),
+              self.fault)
+        check(math.isfinite(self.fault_at_s) and self.fault_at_s >= 0, 'fault_at_s',
+              'a finite number >= 0', self.fault_at_s)
 
 
 def state_msg(states: SimState | Sequence[SimState]) -> Any:
@@ -153,7 +167,8 @@ class SimNode(Node):
         self._Clock = Clock
         self.cfg = declare_config(self, SimConfig)
         self.sim = Simulation(self.cfg.scenario, self.cfg.seed, nuisances=NuisanceParams(
-            enabled=parse_nuisances(self.cfg.nuisances)))
+            enabled=parse_nuisances(self.cfg.nuisances)), fault=self.cfg.fault,
+            fault_at_s=self.cfg.fault_at_s)
         self._pub_state = self.create_publisher(Float64MultiArray, '/sim/state',
                                                 qos('/sim/state'))
         self._pub_pose = self.create_publisher(PoseStamped, '/sim/pose', qos('/sim/pose'))
@@ -203,7 +218,10 @@ class SimNode(Node):
         self._diag = Diagnostics(self, self._diagnostics, hardware_id='sim')
         mode = (f'lockstep on {len(self.cfg.lockstep_participants)} participant(s)'
                 if self.cfg.lockstep else 'real time')
-        self.get_logger().info(f'scenario {self.cfg.scenario}, seed {self.cfg.seed}, {mode}')
+        fault = (f', fault {self.cfg.fault} from {self.cfg.fault_at_s:g} s'
+                 if self.cfg.fault else '')
+        self.get_logger().info(f'scenario {self.cfg.scenario}, seed {self.cfg.seed}, {mode}'
+                               f'{fault}')
 
     @staticmethod
     def _report_type() -> Any:
@@ -442,6 +460,8 @@ class SimNode(Node):
     def _diagnostics(self) -> tuple[int, str, dict[str, Any]]:
         wall = max(time.monotonic() - self._wall0, 1e-9)
         values = {'scenario': self.cfg.scenario, 'seed': self.cfg.seed,
+                  'fault': self.cfg.fault or 'none',
+                  'fault_on': str(self.sim.fault.on(self.sim.t_s)).lower(),
                   'rate_hz': f'{self._rate.rate_hz():.1f}', 'sim_time_s': f'{self.sim.t_s:.3f}',
                   'cpu_fraction': f'{self._busy_s / wall:.3f}',
                   'duty_msgs': self._duty_msgs, 'bad_duty_msgs': self._bad_duty}

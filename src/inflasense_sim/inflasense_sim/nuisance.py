@@ -48,9 +48,11 @@ from inflasense_common.errors import ConfigError
 NUISANCES = ('folds', 'twist', 'mount', 'led', 'press')
 #: values per sheet: slip x, slip y (m), slip twist (rad), relative wrinkle depth
 SHEET_FIELDS = 4
-#: camera seat: dx, dy (m), tilt_x, tilt_y (rad); then the lid twist (rad), the LED gain - 1,
-#: the grip's push on the lid centre along the axis (m); the offsets of the last three:
+#: the rig's values after the sheets' (offsets from ``rig_at``): the camera seat dx, dy (m),
+#: tilt_x, tilt_y (rad); the lid twist (rad), the LED gain - 1, the grip's push on the lid
+#: centre along the axis (m)
 EXTRA_FIELDS = 7
+SEAT_DX, SEAT_DY, SEAT_TILT_X, SEAT_TILT_Y = 0, 1, 2, 3
 LID_TWIST, LED_GAIN, LID_PRESS = 4, 5, 6
 
 
@@ -241,7 +243,7 @@ class NuisanceProcess:
     def values(self, heights: Iterable[float]) -> tuple[float, ...]:
         """The nuisance vector of the present state (zeros for what is switched off)."""
         p = self.p
-        out = [0.0] * (self.n * SHEET_FIELDS + EXTRA_FIELDS)
+        out = [0.0] * size(self.n)
         if self.on('folds'):
             sc, u = self._scale, self._u
             for i, h in enumerate(heights):
@@ -249,9 +251,9 @@ class NuisanceProcess:
                 k = i * SHEET_FIELDS
                 for j in range(SHEET_FIELDS):
                     out[k + j] = u[k + j] * sc[j] * slack
-        k = self.n * SHEET_FIELDS
+        k = rig_at(self.n)
         if self.on('mount'):
-            out[k:k + 4] = self._seat
+            out[k + SEAT_DX:k + SEAT_TILT_Y + 1] = self._seat
         if self.on('twist'):
             out[k + LID_TWIST] = self._twist
         if self.on('led'):
@@ -262,11 +264,17 @@ class NuisanceProcess:
         return tuple(out)
 
 
+def rig_at(n_sheets: int) -> int:
+    """Where the rig's values (``SEAT_DX`` ... ``LID_PRESS``) begin, after ``n_sheets`` sheets'."""
+    return n_sheets * SHEET_FIELDS
+
+
 def size(n_sheets: int) -> int:
-    """Length of the nuisance vector for ``n_sheets`` sheets."""
-    return n_sheets * SHEET_FIELDS + EXTRA_FIELDS
+    """Length of :meth:`NuisanceProcess.values` for ``n_sheets`` sheets (the state's nuisance
+    vector carries the fault block of :mod:`inflasense_sim.faults` after it)."""
+    return rig_at(n_sheets) + EXTRA_FIELDS
 
 
-__all__ = ['EXTRA_FIELDS', 'LED_GAIN', 'LID_PRESS', 'LID_TWIST', 'NUISANCES', 'SHEET_FIELDS',
-           'NuisanceError', 'NuisanceParams', 'NuisanceProcess', 'describe', 'parse_nuisances',
-           'size']
+__all__ = ['EXTRA_FIELDS', 'LED_GAIN', 'LID_PRESS', 'LID_TWIST', 'NUISANCES', 'SEAT_DX',
+           'SEAT_DY', 'SEAT_TILT_X', 'SEAT_TILT_Y', 'SHEET_FIELDS', 'NuisanceError',
+           'NuisanceParams', 'NuisanceProcess', 'describe', 'parse_nuisances', 'rig_at', 'size']

@@ -9,6 +9,10 @@
   (where the paper's lighting changes).
 - ``control``: nobody; the valves come from the pressure controller (``/valves/duty``).
 
+Any of them can carry a fault from a given time on (:mod:`inflasense_sim.faults`): the
+``overpush`` fault is a hand here (it pushes the grip beyond ``LATERAL_MAX_M``); the others
+only reach the camera, through the state's nuisance vector.
+
 The person is modelled as a slow human-in-the-loop: they aim at an elongation, set the regulator
 to what they believe holds it (the plant's static map) and correct by eye with an integral
 action [A], so manual inflation drifts, overshoots and settles like a person's would. Targets
@@ -26,9 +30,11 @@ import numpy as np
 from inflasense_common.errors import ConfigError
 
 from . import pattern
-from .nuisance import LID_PRESS, LID_TWIST, SHEET_FIELDS, NuisanceParams, NuisanceProcess
-from .plant import HandInput, Plant, PlantParams
-from .state import N_BELLOWS, SimState
+from .camera_model import N_LEDS
+from .faults import FaultParams, FaultProcess
+from .nuisance import LID_PRESS, LID_TWIST, NuisanceParams, NuisanceProcess
+from .plant import HandInput, Plant, PlantParams, build_state
+from .state import N_BELLOWS, RIG_AT, SimState
 
 SCENARIOS = ('collect', 'lateral', 'control')
 UNDISTURBED_S = 19.0          # [S] the paper's ToF trajectory is undisturbed up to 19 s
@@ -45,6 +51,10 @@ TILT_MAX_RAD = math.radians(3.0)  # [A] a wrist does not hold the grip perfectly
 HUMAN_GAIN_PA_PER_M_S = 3000.0    # [A] 10 mm off -> the regulator turned by 30 Pa/s
 HUMAN_BELIEF_ERR = 0.05           # [A] the person's feel of the regulator is off by up to 5 %
 REGULATOR_MAX_PA = 700.0          # [A] the regulator's dial range used
+#: The overpushing hand (fault ``overpush``) stops where a bellow's fabric runs out: the
+#: distance between its two seams, sqrt(h^2 + offset^2), at most this fraction of its full
+#: extension [A: the fabric is inextensible; short of taut, the folds still give]
+OVERPUSH_REACH = 0.95
 
 
 class ScenarioError(ConfigError):
@@ -101,6 +111,24 @@ def _elongation_track(rng: np.random.Generator, t0: float, t1: float, z0: float,
         if rng.random() < hold_p:
             t += float(rng.uniform(0.5, 3.0))
             pts.append((t, (z,)))
+    return pts
+
+
+def _overpush_track(rng: np.random.Generator, t0: float, t1: float,
+                    start: tuple[float, ...], reach: tuple[float, float]) -> list:
+    """Waypoints of the overpushing hand (x, y, tilt_x, tilt_y) from ``start`` at ``t0``: pushes
+    out to ``reach`` (the least and the largest radius, m), held on to without a pause."""
+    pts = [(t0, tuple(start))]
+    t = t0
+    while t < t1:
+        r = float(rng.uniform(*reach))
+        a = float(rng.uniform(0.0, 2.0 * math.pi))
+        tilt = tuple(float(v) for v in rng.uniform(-TILT_MAX_RAD, TILT_MAX_RAD, 2))
+        t += float(rng.uniform(1.0, 3.0))
+        pts.append((t, (r * math.cos(a), r * math.sin(a), *tilt)))
+        if rng.random() < 0.5:
+            t += float(rng.uniform(0.5, 2.0))
+            pts.append((t, pts[-1][1]))
     return pts
 
 
@@ -162,10 +190,12 @@ class Scenario:
         seed: the same seed gives the same motion.
         static_pressure_pa: the plant's static map z_poi -> gauge Pa (the person's feel of it).
         duration_s: span the random tracks are drawn for (after it, the targets hold).
+        fault: the run's fault; with ``overpush`` the hand takes the grip at its onset and
+            pushes it out to 1.4-1.8 x ``LATERAL_MAX_M`` (``FaultParams.overpush_*``).
     """
 
     def __init__(self, name: str, seed: int, static_pressure_pa: Callable[[float], float],
-                 duration_s: float = 3600.0) -> None:
+                 duration_s: float = 3600.0, fault: FaultProcess | None = None) -> None:
         if name not in SCENARIOS:
             raise ScenarioError(f'unknown scenario {name!r} (expected one of: '
                                 f'{", ".join(SCENARIOS)})')
@@ -189,9 +219,29 @@ class Scenario:
             pts, self._grips = _lateral_track(rng, UNDISTURBED_S, duration_s, episodes=False)
             self._lat = Track(pts)
         self._grip_starts = [g[0] for g in self._grips]
+        # the overpushing hand: from the fault's onset, drawn from the fault's own stream
+        self.fault = fault
+        self._over: Track | None = None
+        self._over_reach = (0.0, 0.0)
+        self.overpush_at_s: float | None = None
+        if fault is not None and fault.fault == 'overpush' and fault.rng is not None:
+            t0 = fault.at_s
+            start = (self._lat(t0) if self._lat is not None and self.disturbed(t0)
+                     else (0.0, 0.0, 0.0, 0.0))
+            fp = fault.p
+            self._over_reach = (fp.overpush_min * LATERAL_MAX_M, fp.overpush_max * LATERAL_MAX_M)
+            self._over = Track(_overpush_track(fault.rng, t0, max(duration_s, t0 + 1.0),
+                                               start, self._over_reach))
+            self.overpush_at_s = t0
+
+    def overpushed(self, t_s: float) -> bool:
+        """The overpushing hand holds the grip at ``t_s`` (fault ``overpush``)."""
+        return self.overpush_at_s is not None and t_s >= self.overpush_at_s
 
     def disturbed(self, t_s: float) -> bool:
         """The hand holds the grip at ``t_s``."""
+        if self.overpushed(t_s):
+            return True
         i = bisect.bisect_right(self._grip_starts, t_s) - 1
         return i >= 0 and t_s <= self._grips[i][1]
 
@@ -200,9 +250,15 @@ class Scenario:
 
     def hand(self, t_s: float, z_poi_m: float) -> HandInput:
         """What the person does at ``t_s`` seeing the poi at height ``z_poi_m``."""
+        reg = None
+        if self._z is not None:
+            reg = self._human.regulator(t_s, self._z(t_s)[0], z_poi_m)
+        if self._over is not None and self.overpushed(t_s):
+            x, y, tx, ty = self._over(t_s)
+            return HandInput(grip=True, target_xy_m=(x, y), target_tilt_rad=(tx, ty),
+                             regulator_gauge_pa=reg)
         if self._z is None:
             return HandInput()
-        reg = self._human.regulator(t_s, self._z(t_s)[0], z_poi_m)
         if self._lat is None or not self.disturbed(t_s):
             return HandInput(regulator_gauge_pa=reg)
         x, y, tx, ty = self._lat(t_s)
@@ -214,6 +270,14 @@ class Scenario:
         meta: dict[str, object] = {'scenario': self.name, 'seed': self.seed}
         if self.name == 'lateral':
             meta['undisturbed_until_s'] = UNDISTURBED_S
+        if self.fault is not None and self.fault.fault:
+            meta['fault'] = self.fault.fault
+            meta['fault_at_s'] = self.fault.at_s
+            meta.update(self.fault.drawn())
+        if self.overpush_at_s is not None:
+            meta['overpush_reach_m'] = list(self._over_reach)
+            if self.name == 'lateral':          # the hand comes early
+                meta['undisturbed_until_s'] = min(UNDISTURBED_S, self.overpush_at_s)
         return meta
 
 
@@ -226,13 +290,21 @@ class Simulation:
     In the ``control`` scenario the valve duties come from :meth:`set_duty`; in the others the
     valves stay shut (the rig is inflated by hand through the regulator) and duties are ignored.
     The rig's nuisances (:mod:`inflasense_sim.nuisance`) step on the person's period too.
+    ``fault`` ('' none, or one of :data:`inflasense_sim.faults.FAULTS`) is on from
+    ``fault_at_s`` seconds of sim time.
+
+    Raises:
+        ScenarioError: an unknown scenario. FaultError: an unknown fault or a bad onset.
     """
 
     def __init__(self, scenario: str, seed: int = 0, params: PlantParams | None = None,
                  human_period_s: float = 0.01,
-                 nuisances: NuisanceParams | None = None) -> None:
+                 nuisances: NuisanceParams | None = None, fault: str = '',
+                 fault_at_s: float = 0.0, fault_params: FaultParams | None = None) -> None:
         self.plant = Plant(params)
-        self.scenario = Scenario(scenario, seed, self.plant.static_pressure_pa)
+        self.fault = FaultProcess(seed, fault, fault_at_s, N_LEDS, fault_params)
+        self.scenario = Scenario(scenario, seed, self.plant.static_pressure_pa,
+                                 fault=self.fault)
         z0 = self.scenario.z_target(0.0)
         if z0 is not None:
             self.plant.reset(h_m=z0 - self.plant.p.marker_offset_m)
@@ -266,7 +338,10 @@ class Simulation:
                 if pl._k:
                     self._step_nuisance()
                 z = pl.h + pl.p.marker_offset_m
-                pl.set_hand(self.scenario.hand(pl.t_s, z))
+                hand = self.scenario.hand(pl.t_s, z)
+                if self.scenario.overpushed(pl.t_s):
+                    hand = self._within_reach(hand)
+                pl.set_hand(hand)
                 self._next_human = pl._k + self._human_every
             chunk = min(n - done, self._next_human - pl._k)
             pl.step(chunk)
@@ -277,6 +352,26 @@ class Simulation:
         n = int(math.floor((t_ns - self.t_ns) / (self.plant.p.dt_s * 1e9) + 1e-9))
         if n > 0:
             self.step(n)
+
+    def _within_reach(self, hand: HandInput) -> HandInput:
+        """The overpushing hand held back where the fabric runs out (``OVERPUSH_REACH``): the
+        plant's lateral chain is linear in shear, the fabric that carries it is not."""
+        pl = self.plant
+        hs = pl.bellow_heights()
+        st = build_state(pl.p, hs, pl.p_gauge_pa, 0, hand.target_xy_m, hand.target_tilt_rad)
+        worst = 0.0
+        x0 = y0 = 0.0
+        for h, lay, b in zip(hs, st.layers, pl.p.bellows, strict=True):
+            room = math.sqrt(max((OVERPUSH_REACH * b.h_max_m) ** 2 - h * h, 0.0))
+            off = math.hypot(lay.x - x0, lay.y - y0)
+            worst = max(worst, off / room if room > 0 else math.inf)
+            x0, y0 = lay.x, lay.y
+        if worst <= 1.0:
+            return hand
+        # the bellows' offsets grow about in proportion to the pull: scale it back
+        k = 1.0 / worst
+        x, y = hand.target_xy_m
+        return replace(hand, target_xy_m=(x * k, y * k))
 
     def _step_nuisance(self) -> None:
         # the layers' lateral travel from the hand's: the lid follows the grip's target (back to
@@ -294,16 +389,16 @@ class Simulation:
         return with_nuisance(self.plant.state(t_ns), self.nuisance_values())
 
     def nuisance_values(self) -> tuple[float, ...]:
-        """The nuisance vector of the present instant."""
-        return self.nuisance.values(self.plant.bellow_heights())
+        """The nuisance vector of the present instant, the fault block last."""
+        return (self.nuisance.values(self.plant.bellow_heights())
+                + self.fault.values(self.plant.t_s))
 
 
 def with_nuisance(st: SimState, nu: tuple[float, ...]) -> SimState:
     """``st`` (a plant state) with the nuisance vector ``nu``: the grip's twist turns the lid
     about its own axis (the marker frame with it; the point of interest is on the axis); the
     grip's push moves the lid's centre and the point of interest along the axis."""
-    k = N_BELLOWS * SHEET_FIELDS
-    twist, press = nu[k + LID_TWIST], nu[k + LID_PRESS]
+    twist, press = nu[RIG_AT + LID_TWIST], nu[RIG_AT + LID_PRESS]
     quat, poi, layers = st.quat, st.poi, st.layers
     if twist:
         h = 0.5 * twist

@@ -13,15 +13,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import faults as _faults
 from . import nuisance as _nuisance
 
 N_BELLOWS = 4
-STATE_LABEL = 'inflasense_sim_state_v3'
+STATE_LABEL = 'inflasense_sim_state_v4'
 _LAYER_FIELDS = 5   # x, y, z, tilt_x, tilt_y
 #: states per /sim/state message (sim_node's default ``state_batch``; generate writes the same)
 STATE_BATCH = 2
-#: values of the nuisance vector (:mod:`inflasense_sim.nuisance`)
-NUISANCE_LEN = _nuisance.size(N_BELLOWS)
+#: the nuisance vector: N_BELLOWS sheets of ``nuisance.SHEET_FIELDS`` values, then the rig's
+#: from RIG_AT (offsets ``nuisance.SEAT_DX`` ... ``nuisance.LID_PRESS``), then the fault block
+#: from FAULT_AT (offsets ``faults.FAULT_ON`` ... ``faults.SHIFT_TILT_Y``)
+RIG_AT = _nuisance.rig_at(N_BELLOWS)
+FAULT_AT = _nuisance.size(N_BELLOWS)
+NUISANCE_LEN = FAULT_AT + _faults.FAULT_FIELDS
 #: values of one state vector: t_s, p_gauge, the layers, poi (3), quat (4), the nuisances
 STATE_LEN = 2 + N_BELLOWS * _LAYER_FIELDS + 7 + NUISANCE_LEN
 
@@ -54,7 +59,8 @@ class SimState:
         poi: point of interest (centre of the marker frame above the top lid), (x, y, z) in m.
         quat: orientation of the top lid (x, y, z, w).
         nuisance: what else the camera sees of the rig (:mod:`inflasense_sim.nuisance`: the
-            fabric's folds, the grip's twist, the camera's seat, the LED level); zeros: none.
+            fabric's folds, the grip's twist, the camera's seat, the LED level; then the fault
+            block of :mod:`inflasense_sim.faults`); zeros: none.
     """
 
     t_ns: int = 0

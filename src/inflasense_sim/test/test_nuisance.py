@@ -21,9 +21,9 @@ from inflasense_sim.nuisance import (
     parse_nuisances,
 )
 from inflasense_sim.scenarios import Simulation
-from inflasense_sim.state import N_BELLOWS, NUISANCE_LEN, SimState
+from inflasense_sim.state import N_BELLOWS, NUISANCE_LEN, RIG_AT, SimState
 
-K = N_BELLOWS * SHEET_FIELDS           # index of the camera seat in the nuisance vector
+K = RIG_AT                             # index of the camera seat in the nuisance vector
 
 
 def test_names_parse_and_unknown_ones_are_refused():

@@ -41,7 +41,7 @@ def _control(bag: str, report: str | None) -> dict[str, Any]:
 
 def main(args: argparse.Namespace) -> int:
     from inflasense_analysis import evaluation as ev
-    from inflasense_analysis.eval_report import write_report
+    from inflasense_analysis.eval_report import write_report, write_shape_report
     from inflasense_analysis.replay import replay
     from inflasense_bag.bagio import require_topics
     from inflasense_estimator.dataset import IMAGE_TOPIC, TRUTH_TOPIC
@@ -52,7 +52,7 @@ def main(args: argparse.Namespace) -> int:
     is_control = topics.get(ev.SETPOINT_TOPIC, ('', 0))[1] > 0
     split = args.undisturbed if args.undisturbed is not None else ev.undisturbed_span_s(bag)
     result: dict[str, Any] = {'bag': str(bag), 'undisturbed_s': split}
-    camera = tof = None
+    camera = tof = shape = None
     cal = None
     if args.tof_calibration:
         from inflasense_tof.calibration import TofCalibration
@@ -66,6 +66,7 @@ def main(args: argparse.Namespace) -> int:
                      log=lambda m: print(m, file=sys.stderr))
         camera = ev.camera_eval(bag, rep.stamps_ns, rep.estimates, rep.latency_ms,
                                 rep.duration_s)
+        shape = ev.shape_eval(bag, rep.stamps_ns, rep.extra, model.meta.get('train_range_mm'))
     elif is_control and topics.get(ev.ESTIMATE_TOPIC, ('', 0))[1] > 0:
         t, p = ev.read_stamped(bag, ev.ESTIMATE_TOPIC)
         camera = ev.camera_eval(bag, t, dict(zip(t.tolist(), p, strict=True)), [])
@@ -74,6 +75,8 @@ def main(args: argparse.Namespace) -> int:
                        'with /estimate/position)')
     if camera is not None:
         result['camera'] = camera.summary(t0, split)
+    if shape is not None:
+        result.update(shape.summary())
     if cal is not None:
         tof = ev.tof_eval(bag, cal, split)
         result['tof'] = tof.summary
@@ -82,7 +85,10 @@ def main(args: argparse.Namespace) -> int:
         result['control'] = _control(bag, args.report)
     print(ev.format_table(result))
     if args.report:
-        for f in write_report(args.report, camera, tof, t0, split):
+        files = write_report(args.report, camera, tof, t0, split)
+        if shape is not None:
+            files += write_shape_report(args.report, shape, t0)
+        for f in files:
             print(f'wrote {f}')
     if args.json:
         ev.write_json(args.json, ev.flatten_for_json(result))

@@ -9,6 +9,7 @@ recording of the live graph holds, faster than real time. Same arguments, same b
 Examples:
   inflasense generate -o bags/train --scenario collect --frames 9000 --seed 1
   inflasense generate -o bags/tof --scenario lateral --frames 600 --seed 2 --preview out/
+  inflasense generate -o bags/smear --scenario collect --frames 300 --fault smear --fault-at 10
 """
 from __future__ import annotations
 
@@ -49,6 +50,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--nuisances', default='all', metavar='LIST',
                         help="the rig's nuisances: all (default), none, or a list such as "
                              "folds,led or all,-mount (folds, twist, mount, led, press)")
+    from inflasense_sim.faults import FAULTS
+    parser.add_argument('--fault', default='', metavar='NAME',
+                        help='an unseen condition, never in training data, from --fault-at on: '
+                             f'{" | ".join(FAULTS)} (default: none)')
+    parser.add_argument('--fault-at', type=float, default=0.0, metavar='S',
+                        help='time of the run (s) from which the fault is on (default 0)')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
@@ -56,7 +63,8 @@ def main(args: argparse.Namespace) -> int:
     from inflasense_sim.dataset import GenerateSpec, generate
     spec = GenerateSpec(scenario=args.scenario, frames=args.frames, seed=args.seed,
                         rate_hz=args.rate, storage=args.storage, encoding=args.encoding,
-                        nuisances=args.nuisances)
+                        nuisances=args.nuisances, fault=args.fault,
+                        fault_at_s=args.fault_at)
     spec.validate()
     if args.workers is not None and args.workers < 0:
         from inflasense_sim.dataset import GenerateError
@@ -64,7 +72,8 @@ def main(args: argparse.Namespace) -> int:
     res = generate(args.output, spec, workers=args.workers, progress=not args.no_progress)
     counts = ', '.join(f'{t} {n}' for t, n in res['counts'].items())
     print(f"wrote {res['path']}: {spec.frames} frames of scenario {spec.scenario} "
-          f"(seed {spec.seed}, nuisances {res['meta']['nuisances']}, "
+          f"(seed {spec.seed}, nuisances {res['meta']['nuisances']}"
+          f"{f', fault {spec.fault} from {spec.fault_at_s:g} s' if spec.fault else ''}, "
           f"{spec.duration_s:.1f} s simulated) in {res['seconds']:.1f} s, "
           f"{res['frames_per_s']:.0f} frames/s")
     print(f'messages: {counts}')

@@ -17,14 +17,24 @@ BACKENDS = BackendRegistry('mocap', {
 })
 
 
+#: one pose: position (m), orientation (x, y, z, w)
+Pose = tuple[tuple[float, float, float], tuple[float, float, float, float]]
+
+
 class MocapSample(NamedTuple):
-    """One frame of one subject: position (m), orientation (x, y, z, w), capture time (ns)."""
+    """One frame of one subject: position (m), orientation (x, y, z, w), capture time (ns).
+
+    ``shape``: the poses of the actuator's fabric layers in the same frame and frame of
+    reference, base up, lid last (an occluded layer's pose NaN), or None when the backend tracks
+    no layers.
+    """
 
     position: tuple[float, float, float]
     orientation: tuple[float, float, float, float]
     stamp_ns: int
     occluded: bool = False
     frame_number: int = 0
+    shape: tuple[Pose, ...] | None = None
 
 
 class MocapBackend(Protocol):

@@ -24,6 +24,13 @@ What each client gives, and how it becomes a :class:`MocapSample` (Vicon world f
 
 An occluded subject yields a sample with ``occluded=True`` and the last pose seen (NaN before
 the first), so the node can report the gap rather than publish a made-up pose.
+
+The fabric layers (``shape_subjects``: one Vicon subject per layer, base up, lid last; see
+docs/hardware.md for the markers): each subject's root segment, read from the same Vicon frame
+as the main subject and in the same world frame, becomes the sample's ``shape``. An occluded
+layer's pose is NaN (position and orientation) in an array that keeps its length, so that a
+consumer still knows which layer is which and uses the layers it has; ``layers_occluded`` in the
+status counts them. With no ``shape_subjects`` the samples carry no shape.
 """
 from __future__ import annotations
 
@@ -42,7 +49,7 @@ from typing import Any
 from inflasense_common.driver import pop_within
 from inflasense_common.errors import ConfigError
 
-from . import MocapSample
+from . import MocapSample, Pose
 
 CLIENTS = ('motioncapture', 'pyvicon_datastream')
 _NAN3 = (math.nan, math.nan, math.nan)
@@ -54,6 +61,7 @@ class ViconMocap:
 
     Reads from ``cfg``: ``vicon_host`` ('localhost:801'), ``subject`` ('inflasense'),
     ``segment`` ('' = the subject's root segment; motioncapture only knows segment == subject),
+    ``shape_subjects`` (() = no shape: the subjects of the fabric layers, base up, lid last),
     ``vicon_client`` ('motioncapture'), ``latency_compensation`` (True), ``vicon_latency_s``
     (0.0: used when the client reports no latency), ``vicon_restart_s`` (3.0: restart the
     worker after this long without a frame).
@@ -65,6 +73,7 @@ class ViconMocap:
         self.host = str(g('vicon_host', 'localhost:801'))
         self.subject = str(g('subject', 'inflasense'))
         self.segment = str(g('segment', ''))
+        self.shape_subjects = tuple(str(n) for n in g('shape_subjects', ()))
         self.client = str(g('vicon_client', 'motioncapture'))
         if self.client not in CLIENTS:
             raise ConfigError(f"parameter 'vicon_client' must be one of {', '.join(CLIENTS)}, "
@@ -84,7 +93,8 @@ class ViconMocap:
             _NAN3, _NAN4)
         self._last_frame_t = 0.0
         self._started_t = 0.0
-        self.counts = {'frames': 0, 'occluded': 0, 'drops': 0, 'worker_starts': 0}
+        self.counts = {'frames': 0, 'occluded': 0, 'layers_occluded': 0, 'drops': 0,
+                       'worker_starts': 0}
         self.last_error = ''
         self.worker_stderr = ''
         self.latency_s = math.nan
@@ -181,10 +191,12 @@ class ViconMocap:
             latency = self.fixed_latency_s
         self.latency_s = float(latency)
         stamp = recv_ns - int(round(self.latency_s * 1e9)) if self.compensate else recv_ns
+        bodies = msg.get('bodies', {})
         key = self.subject if not self.segment else f'{self.subject}/{self.segment}'
-        body = msg.get('bodies', {}).get(key)
+        body = bodies.get(key)
         if body is None and not self.segment:
-            body = msg.get('bodies', {}).get(f'{self.subject}/{self.subject}')
+            body = bodies.get(f'{self.subject}/{self.subject}')
+        shape = self._shape(bodies) if self.shape_subjects else None
         if body is None:
             occluded = True
             pos, quat = self._last_pose
@@ -196,7 +208,8 @@ class ViconMocap:
             occluded = False
             pos, quat = (tuple(body[:3]), tuple(body[3:7]))
             self._last_pose = (pos, quat)  # type: ignore[assignment]
-        sample = MocapSample(pos, quat, stamp, occluded, int(msg.get('n', 0)))  # type: ignore[arg-type]
+        sample = MocapSample(pos, quat, stamp, occluded, int(msg.get('n', 0)),  # type: ignore[arg-type]
+                             shape)
         self._last_frame_t = time.monotonic()
         with self._cond:
             if len(self._buf) == self._buf.maxlen:
@@ -206,6 +219,18 @@ class ViconMocap:
             if not occluded:
                 self.last_error = ''
             self._cond.notify_all()
+
+    def _shape(self, bodies: dict[str, list[float]]) -> tuple[Pose, ...]:
+        """The layers' root-segment poses in a frame's bodies; NaN for an occluded layer."""
+        out: list[Pose] = []
+        for name in self.shape_subjects:
+            body = bodies.get(name, bodies.get(f'{name}/{name}'))
+            if body is None:
+                self.counts['layers_occluded'] += 1
+                out.append((_NAN3, _NAN4))
+            else:
+                out.append((tuple(body[:3]), tuple(body[3:7])))  # type: ignore[arg-type]
+        return tuple(out)
 
     # --- MocapBackend ---
     def read(self, timeout_s: float) -> MocapSample | None:
@@ -221,6 +246,7 @@ class ViconMocap:
         return {'host': self.host, 'client': self.client, 'subject': self.subject,
                 'worker_pid': p.pid if p is not None else 0,
                 'segment': self.segment or '(root)', 'connected': self.connected,
+                'shape_subjects': ','.join(self.shape_subjects),
                 'latency_ms': round(self.latency_s * 1e3, 3),
                 'last_error': self.last_error, **self.counts}
 

@@ -9,6 +9,10 @@ the same state gives the same image in every run, whatever the thread timing. A 
 once: without a new state no frame comes (the plant is the clock). With ``pixel_format: yuyv`` the
 rate is capped where USB 2.0 caps the real camera's uncompressed stream.
 
+Everything the frame shows comes from the state: the plant, the rig's nuisances and the run's
+fault (an LED out, a smeared lens, a slipped camera: :mod:`inflasense_sim.faults`), so a faulted
+sim_node run gives the images ``inflasense generate --fault`` writes.
+
 In lockstep (the node on sim time) there is no frame clock: every state at or after the next
 frame instant (multiples of the frame period in sim time) is rendered, none skipped, and the
 renders wait for the reader instead of overwriting unread frames.

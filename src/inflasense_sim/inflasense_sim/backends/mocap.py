@@ -9,7 +9,7 @@ import numpy as np
 
 from inflasense_mocap_bridge.backends import MocapSample
 from inflasense_sim.feed import FedBySimState, StateFeed
-from inflasense_sim.mocap_model import MocapModel, MocapParams
+from inflasense_sim.mocap_model import SHAPE_STREAM, MocapModel, MocapParams
 from inflasense_sim.state import SimState
 
 
@@ -19,7 +19,8 @@ class SimMocap(FedBySimState):
     Each :meth:`read` takes the next state of ``feed`` (every one the feed kept) at least one
     frame period after the last frame, measures it (mocap world frame: identity to
     ``inflasense_base`` unless ``world_origin_m``/``world_quat_xyzw`` say otherwise) and returns
-    it at once; the stamp is the state's instant (a latency-compensated stamp, as the Vicon
+    it at once, with every fabric layer measured too (the sample's ``shape``, base up, lid
+    last); the stamp is the state's instant (a latency-compensated stamp, as the Vicon
     backend gives with GetLatencyTotal). The system latency is not waited out: the
     /sim/state transport delay stands in for it.
 
@@ -36,6 +37,8 @@ class SimMocap(FedBySimState):
         seed = int(getattr(cfg, 'seed', 0) if seed is None else seed)
         self._model = MocapModel(params, seed=seed)
         self._rng = np.random.default_rng(np.random.SeedSequence([seed, 0xF1C0]))
+        # the layers' jitter from a stream of its own: the marker frame's draws stay as they are
+        self._shape_rng = np.random.default_rng(np.random.SeedSequence([seed, SHAPE_STREAM]))
         self._period_ns = int(1e9 / float(getattr(cfg, 'sim_rate_hz', self._model.p.rate_hz)))
         self._seq = 0
         self._last_ns: int | None = None
@@ -64,8 +67,9 @@ class SimMocap(FedBySimState):
                     self._last_ns = state.t_ns
         state = self._queue.popleft()
         pos, quat = self._model.measure(state, self._rng)
+        shape = self._model.measure_shape(state, self._shape_rng)
         self._frame += 1
-        return MocapSample(pos, quat, state.t_ns, False, self._frame)
+        return MocapSample(pos, quat, state.t_ns, False, self._frame, shape)
 
     def close(self) -> None:
         self._open = False

@@ -1,0 +1,349 @@
+"""The whole stack from one image: every layer's pose, with calibrated intervals and a guard.
+
+Three parts of a model file besides the paper's SVRs (:mod:`inflasense_estimator.model`):
+
+- :class:`ShapeHead`: one multi-output kernel ridge regression over the same standardized
+  features. The RBF kernel is approximated on ``m`` landmarks drawn from the training data
+  (Nystroem); the head's weights fold the landmarks' whitening in, so a prediction is one kernel
+  row (m exponentials) and one product with an (m, n_outputs) matrix. Its outputs
+  (:data:`OUTPUTS`): the point of interest (mm) and, per layer from the base up (the lid last),
+  the centre (mm) and the orientation as a rotation vector (deg; x, y are the tilts, z the turn
+  about the actuator's axis).
+- Calibrated intervals: split conformal calibration. Each output's interval is ``q s(x)``,
+  where ``s(x) = max(1, d(x) / d_ref)`` grows with the image's distance ``d`` from the training
+  data (the guard's score, ``d_ref`` its median on held-out training data) and ``q`` is the
+  conformal quantile of ``|error| / s`` on held-out data: out-of-fold errors of the training run
+  (cut into contiguous blocks of time, each predicted by a head fitted on the others: a block is
+  a stretch of the run the fit never saw, as a new run is) and, when given, the errors on
+  calibration runs of other sessions (:func:`calibrate`); the larger of the two quantiles is
+  kept. The published standard deviation is ``q s(x) / 1.645``, the sigma of a normal whose
+  central 90 % interval is that one.
+- :class:`Guard`: the image's distance from the training data, the mean Euclidean distance of
+  its standardized features to their ``k`` nearest neighbours in a reference subset of the
+  training features. Its threshold is learned the same out-of-fold way: a high quantile of the
+  held-out blocks' scores against the other blocks' references, times a margin.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+N_LAYERS = 4
+#: z of the normal's 5 % / 95 % points: a 90 % central interval is +-1.645 sigma
+Z90 = 1.6448536269514722
+LAYER_FIELDS = ('x', 'y', 'z', 'rx', 'ry', 'rz')
+#: the narrowest interval half-width (mm or deg)
+Q90_FLOOR = 1e-3
+
+
+def output_names(n_layers: int = N_LAYERS) -> tuple[str, ...]:
+    """Names of the shape head's outputs: poi.x..z, then layer<i>.x, y, z, rx, ry, rz."""
+    return (('poi.x', 'poi.y', 'poi.z')
+            + tuple(f'layer{i}.{f}' for i in range(n_layers) for f in LAYER_FIELDS))
+
+
+OUTPUTS = output_names()
+
+
+def layer_slice(i: int) -> slice:
+    """Columns of layer ``i`` in the output vector."""
+    return slice(3 + 6 * i, 9 + 6 * i)
+
+
+# -- orientations as rotation vectors ----------------------------------------------------------
+
+def quat_to_rotvec_deg(q: np.ndarray) -> np.ndarray:
+    """(n, 4) quaternions (x, y, z, w) -> (n, 3) rotation vectors (deg)."""
+    from scipy.spatial.transform import Rotation
+    return np.degrees(Rotation.from_quat(np.atleast_2d(q)).as_rotvec())
+
+
+def rotvec_deg_to_quat(r: np.ndarray) -> np.ndarray:
+    """(n, 3) rotation vectors (deg) -> (n, 4) quaternions (x, y, z, w)."""
+    from scipy.spatial.transform import Rotation
+    return Rotation.from_rotvec(np.radians(np.atleast_2d(r))).as_quat()
+
+
+def tilt_error_deg(r_est: np.ndarray, r_true: np.ndarray) -> np.ndarray:
+    """Angle (deg) between the layer normals (the rotated z axes) of two rotation-vector arrays.
+
+    The tilt, not the turn about the axis: a layer turned about its own normal has no tilt
+    error.
+    """
+    from scipy.spatial.transform import Rotation
+    za = Rotation.from_rotvec(np.radians(np.atleast_2d(r_est))).apply([0.0, 0.0, 1.0])
+    zb = Rotation.from_rotvec(np.radians(np.atleast_2d(r_true))).apply([0.0, 0.0, 1.0])
+    cos = np.clip(np.einsum('ij,ij->i', za, zb), -1.0, 1.0)
+    return np.degrees(np.arccos(cos))
+
+
+# -- the kernel head ---------------------------------------------------------------------------
+
+def rbf_rows(Z: np.ndarray, centers: np.ndarray, centers_sq: np.ndarray, gamma: float
+             ) -> np.ndarray:
+    """exp(-gamma |z - c|^2) for every row of Z against every landmark."""
+    d2 = centers_sq[None, :] - 2.0 * (Z @ centers.T) + np.einsum('ij,ij->i', Z, Z)[:, None]
+    np.maximum(d2, 0.0, out=d2)
+    return np.exp(-gamma * d2)
+
+
+@dataclass
+class ShapeHead:
+    """Kernel ridge regression on Nystroem landmarks, with a scale head for the intervals.
+
+    ``predict`` returns (values, standard deviations) in the units of :data:`OUTPUTS`.
+    """
+
+    centers: np.ndarray        # (m, n_features) standardized landmarks
+    weights: np.ndarray        # (m, n_out): whitening folded into the ridge coefficients
+    intercept: np.ndarray      # (n_out,)
+    q90: np.ndarray            # (n_out,) conformal half-widths of the 90 % intervals at s = 1
+    score_ref: float           # d_ref of the scale s(x) = max(1, d / d_ref)
+    gamma: float
+    alpha: float
+    outputs: tuple[str, ...] = OUTPUTS
+
+    def __post_init__(self) -> None:
+        self.centers_sq = np.einsum('ij,ij->i', self.centers, self.centers)
+
+    @property
+    def n_outputs(self) -> int:
+        return len(self.outputs)
+
+    def kernel(self, Z: np.ndarray) -> np.ndarray:
+        return rbf_rows(Z, self.centers, self.centers_sq, self.gamma)
+
+    def scale(self, score: np.ndarray | float | None) -> np.ndarray:
+        """s(x) of guard scores (1 without one)."""
+        if score is None:
+            return np.ones(1)
+        return np.maximum(1.0, np.asarray(score, dtype=np.float64).reshape(-1) / self.score_ref)
+
+    def predict(self, Z: np.ndarray, score: np.ndarray | float | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """(n, n_out) values and (n, n_out) standard deviations of standardized rows Z, whose
+        guard scores are ``score`` (None: the intervals of an image like the training data)."""
+        y = self.kernel(np.atleast_2d(Z)) @ self.weights + self.intercept
+        sd = self.scale(score)[:, None] * (self.q90 / Z90)[None, :]
+        return y, np.broadcast_to(sd, y.shape).copy()
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {'shape_centers': self.centers, 'shape_weights': self.weights,
+                'shape_intercept': self.intercept, 'shape_q90': self.q90}
+
+    def meta(self) -> dict[str, Any]:
+        return {'gamma': self.gamma, 'alpha': self.alpha, 'outputs': list(self.outputs),
+                'landmarks': int(self.centers.shape[0]), 'score_ref': self.score_ref}
+
+
+def _fit_ridge(K_nm: np.ndarray, K_mm: np.ndarray, Y: np.ndarray, alpha: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Ridge on Nystroem features K_nm K_mm^-1/2 with the whitening folded into the weights.
+
+    Returns (weights (m, n_out), intercept (n_out,)).
+    """
+    # K_mm^-1/2 from its eigendecomposition, tiny eigenvalues dropped (as scikit-learn's
+    # Nystroem does with its SVD)
+    w, V = np.linalg.eigh(K_mm)
+    keep = w > max(w.max(), 1.0) * 1e-10
+    W = V[:, keep] / np.sqrt(w[keep])
+    F = K_nm @ W
+    mu_f, mu_y = F.mean(0), Y.mean(0)
+    Fc = F - mu_f
+    A = Fc.T @ Fc + alpha * np.eye(F.shape[1])
+    coef = np.linalg.solve(A, Fc.T @ (Y - mu_y))
+    weights = W @ coef
+    return weights, mu_y - mu_f @ coef
+
+
+def _landmarks(n: int, m: int, rng: np.random.Generator) -> np.ndarray:
+    return np.sort(rng.choice(n, size=min(m, n), replace=False))
+
+
+def blocks(n: int, k: int) -> list[np.ndarray]:
+    """k contiguous blocks of ``range(n)`` (the out-of-fold split in time)."""
+    return [b for b in np.array_split(np.arange(n), k) if b.size]
+
+
+def conformal_factor(ratio: np.ndarray, level: float = 0.9) -> np.ndarray:
+    """Per column, the finite-sample split-conformal quantile of |error| / scale: the
+    ceil((n + 1) level)-th smallest of the n values (the largest when that exceeds n)."""
+    n = ratio.shape[0]
+    k = min(n, math.ceil((n + 1) * level))
+    return np.sort(ratio, axis=0)[k - 1]
+
+
+def fit_shape_head(Z: np.ndarray, Y: np.ndarray, *, gamma: float, alpha: float = 0.03,
+                   landmarks: int = 2000, folds: int = 5, seed: int = 0,
+                   outputs: Sequence[str] = OUTPUTS,
+                   progress: Callable[[], None] | None = None
+                   ) -> tuple[ShapeHead, np.ndarray]:
+    """Fit the head on standardized features Z (n, f) and targets Y (n, n_out).
+
+    The intervals are left at 1 (``q90``) and ``score_ref`` at 1: :func:`calibrate` sets them.
+
+    Returns:
+        (head, out-of-fold predictions (n, n_out), made on the :func:`blocks` of ``folds``).
+    """
+    n = Z.shape[0]
+    rng = np.random.default_rng(seed)
+    step = progress or (lambda: None)
+    oof = np.empty_like(Y)
+    for b in blocks(n, folds):
+        mask = np.ones(n, bool)
+        mask[b] = False
+        idx = np.nonzero(mask)[0]
+        c = Z[idx[_landmarks(idx.size, landmarks, rng)]]
+        c_sq = np.einsum('ij,ij->i', c, c)
+        wts, icpt = _fit_ridge(rbf_rows(Z[idx], c, c_sq, gamma), rbf_rows(c, c, c_sq, gamma),
+                               Y[idx], alpha)
+        oof[b] = rbf_rows(Z[b], c, c_sq, gamma) @ wts + icpt
+        step()
+    centers = Z[_landmarks(n, landmarks, rng)]
+    c_sq = np.einsum('ij,ij->i', centers, centers)
+    weights, intercept = _fit_ridge(rbf_rows(Z, centers, c_sq, gamma),
+                                    rbf_rows(centers, centers, c_sq, gamma), Y, alpha)
+    step()
+    head = ShapeHead(centers, weights, intercept, np.ones(Y.shape[1]), 1.0, float(gamma),
+                     float(alpha), tuple(outputs))
+    return head, oof
+
+
+def calibrate(head: ShapeHead, oof_error: np.ndarray, oof_score: np.ndarray,
+              held_out: Sequence[tuple[np.ndarray, np.ndarray]] = ()) -> dict[str, Any]:
+    """Set the head's intervals (in place) from held-out errors.
+
+    Args:
+        oof_error: (n, n_out) out-of-fold errors of the training run.
+        oof_score: (n,) out-of-fold guard scores of the same rows (``d_ref`` is their median).
+        held_out: (errors (m, n_out) of the fitted head, guard scores (m,)) of calibration runs
+            of other sessions.
+
+    Returns:
+        what was used: the quantiles from each source (for the report and the model file).
+    """
+    head.score_ref = float(np.median(oof_score))
+    q_oof = conformal_factor(np.abs(oof_error) / head.scale(oof_score)[:, None])
+    q = q_oof
+    info: dict[str, Any] = {'method': 'split conformal, 90 %', 'q90_oof': q_oof.tolist(),
+                            'oof_samples': int(oof_error.shape[0])}
+    if held_out:
+        err = np.vstack([e for e, _ in held_out])
+        sc = np.concatenate([s for _, s in held_out])
+        q_cal = conformal_factor(np.abs(err) / head.scale(sc)[:, None])
+        q = np.maximum(q_oof, q_cal)
+        info.update({'q90_calibration': q_cal.tolist(), 'calibration_samples': int(err.shape[0])})
+    # an output the data never vary (its errors all 0) still gets a finite, positive width
+    head.q90 = np.maximum(np.asarray(q, dtype=np.float64), Q90_FLOOR)
+    return info
+
+
+def head_from_arrays(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any],
+                     n_features: int, fail: Callable[[str], Exception]) -> ShapeHead:
+    """The head stored in a model file (checked: shapes, finite values)."""
+    outputs = meta.get('outputs')
+    if not isinstance(outputs, list) or not outputs or not all(isinstance(o, str)
+                                                               for o in outputs):
+        raise fail('shape head: bad outputs list')
+    m = None
+    got: dict[str, np.ndarray] = {}
+    for key, cols in (('shape_centers', n_features), ('shape_weights', len(outputs))):
+        a = arrays.get(key)
+        if a is None or a.ndim != 2 or a.shape[1] != cols or (m is not None and a.shape[0] != m):
+            raise fail(f'shape head: array {key!r} missing or of shape '
+                       f'{None if a is None else a.shape}')
+        m = a.shape[0]
+        got[key] = a
+    for key in ('shape_intercept', 'shape_q90'):
+        a = arrays.get(key)
+        if a is None or a.shape != (len(outputs),):
+            raise fail(f'shape head: array {key!r} missing or of shape '
+                       f'{None if a is None else a.shape}')
+        got[key] = a
+    got = {k: v.astype(np.float64) for k, v in got.items()}
+    if not all(np.isfinite(v).all() for v in got.values()):
+        raise fail('shape head: non-finite values')
+    try:
+        gamma, alpha = float(meta['gamma']), float(meta['alpha'])
+        ref = float(meta['score_ref'])
+    except (KeyError, TypeError, ValueError):
+        raise fail('shape head: gamma, alpha and score_ref expected') from None
+    if not all(v > 0 and math.isfinite(v) for v in (gamma, ref)) or (got['shape_q90'] <= 0).any():
+        raise fail('shape head: gamma, score_ref and the interval factors must be > 0')
+    return ShapeHead(got['shape_centers'], got['shape_weights'], got['shape_intercept'],
+                     got['shape_q90'], ref, gamma, alpha, tuple(outputs))
+
+
+# -- the out-of-distribution guard -------------------------------------------------------------
+
+@dataclass
+class Guard:
+    """Distance of standardized features from the training data; above ``threshold``: flagged."""
+
+    reference: np.ndarray   # (n_ref, n_features) standardized training rows
+    k: int
+    threshold: float
+
+    def __post_init__(self) -> None:
+        self.reference_sq = np.einsum('ij,ij->i', self.reference, self.reference)
+
+    def score(self, Z: np.ndarray) -> np.ndarray:
+        """(n,) mean distance to the k nearest reference rows."""
+        Z = np.atleast_2d(Z)
+        d2 = (self.reference_sq[None, :] - 2.0 * (Z @ self.reference.T)
+              + np.einsum('ij,ij->i', Z, Z)[:, None])
+        np.maximum(d2, 0.0, out=d2)
+        k = min(self.k, d2.shape[1])
+        near = np.partition(d2, k - 1, axis=1)[:, :k]
+        return np.sqrt(near).mean(axis=1)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {'guard_reference': self.reference}
+
+    def meta(self) -> dict[str, Any]:
+        return {'k': self.k, 'threshold': self.threshold,
+                'reference': int(self.reference.shape[0])}
+
+
+#: the guard's threshold: this quantile of the out-of-fold scores of the training run ...
+GUARD_QUANTILE = 0.999
+#: ... times this margin (another session of the rig is a little further from the training
+#: data than a held-out stretch of the same session)
+GUARD_MARGIN = 1.25
+
+
+def fit_guard(Z: np.ndarray, *, k: int = 5, reference: int = 3000, folds: int = 5,
+              quantile: float = GUARD_QUANTILE, margin: float = GUARD_MARGIN,
+              seed: int = 0) -> tuple[Guard, np.ndarray]:
+    """The guard of standardized training rows Z; returns (guard, out-of-fold scores)."""
+    n = Z.shape[0]
+    rng = np.random.default_rng([seed, 0x6A7D])
+    ref_idx = np.sort(rng.choice(n, size=min(reference, n), replace=False))
+    in_ref = np.zeros(n, bool)
+    in_ref[ref_idx] = True
+    oof = np.empty(n)
+    for b in blocks(n, folds):
+        mask = in_ref.copy()
+        mask[b] = False
+        oof[b] = Guard(Z[mask], k, math.inf).score(Z[b])
+    threshold = float(np.quantile(oof, quantile) * margin)
+    return Guard(Z[ref_idx], k, threshold), oof
+
+
+def guard_from_arrays(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any],
+                      n_features: int, fail: Callable[[str], Exception]) -> Guard:
+    ref = arrays.get('guard_reference')
+    if ref is None or ref.ndim != 2 or ref.shape[1] != n_features or ref.shape[0] == 0:
+        raise fail('guard: array guard_reference missing or of the wrong shape')
+    ref = ref.astype(np.float64)
+    try:
+        k, thr = int(meta['k']), float(meta['threshold'])
+    except (KeyError, TypeError, ValueError):
+        raise fail('guard: k and threshold expected') from None
+    if not np.isfinite(ref).all() or k < 1 or not (thr > 0 and math.isfinite(thr)):
+        raise fail(f'guard: bad values (k {k}, threshold {thr})')
+    return Guard(ref, k, thr)

@@ -1,0 +1,202 @@
+"""The shape head, its intervals and the guard: what they learn, what their files hold."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_model import _rewrite
+
+from inflasense_estimator.model import ModelError, PositionModel, fit_model
+from inflasense_estimator.shape import (
+    OUTPUTS,
+    Z90,
+    blocks,
+    calibrate,
+    conformal_factor,
+    fit_guard,
+    quat_to_rotvec_deg,
+    rotvec_deg_to_quat,
+    tilt_error_deg,
+)
+from inflasense_estimator.train import fit_shape, shape_cv_summary
+
+
+def _stack(n: int, seed: int, S: int = 2, noise_scale: float = 1.0):
+    """Features of a latent bend (3 values) and the shape it gives, with noise that grows with
+    the bend."""
+    rng = np.random.default_rng(seed)
+    lat = rng.uniform(-1, 1, (n, 3))
+    W = np.random.default_rng(99).normal(size=(3, 6 * S * S))
+    X = np.tanh(lat @ W) * 40 + 100 + rng.normal(0, 0.5, (n, 6 * S * S))
+    cols = [lat[:, 0] * 12, lat[:, 1] * 12, 40 + lat[:, 2] * 25]
+    for i in range(4):
+        f = (i + 1) / 4
+        cols += [lat[:, 0] * 12 * f, lat[:, 1] * 12 * f, 10 + (30 + lat[:, 2] * 25) * f,
+                 -lat[:, 1] * 8 * f, lat[:, 0] * 8 * f, 0.0 * lat[:, 0]]
+    Y = np.stack(cols, axis=1)
+    # the error grows with the bend along x: the intervals must follow it
+    Y = Y + rng.normal(0, 1, Y.shape) * noise_scale * (0.3 + np.abs(lat[:, :1]))
+    return X, Y
+
+
+@pytest.fixture(scope='module')
+def trained():
+    X, Y = _stack(1500, 0)
+    base = fit_model(X, Y[:, :3], 2)
+    model, cv = fit_shape(base, X, Y, progress=False, landmarks=400)
+    return X, Y, model, cv
+
+
+def test_rotation_vectors_round_trip_and_tilt_ignores_the_turn():
+    rv = np.array([[3.0, -2.0, 10.0], [0.0, 0.0, 0.0], [-5.0, 1.0, -30.0]])
+    assert np.allclose(quat_to_rotvec_deg(rotvec_deg_to_quat(rv)), rv, atol=1e-9)
+    turned = rv.copy()
+    turned[:, 2] = 0.0
+    # a turn about the layer's own axis is no tilt; a tilt of 3 deg about x is 3 deg
+    assert np.allclose(tilt_error_deg(np.zeros((1, 3)), [[0.0, 0.0, 25.0]]), 0.0, atol=1e-9)
+    assert np.allclose(tilt_error_deg(np.zeros((1, 3)), [[3.0, 0.0, 0.0]]), 3.0, atol=1e-9)
+    assert tilt_error_deg(np.zeros((1, 3)), [[3.0, 4.0, 0.0]])[0] == pytest.approx(5.0, abs=0.01)
+
+
+def test_blocks_are_contiguous_and_cover_everything():
+    parts = blocks(23, 5)
+    assert np.array_equal(np.concatenate(parts), np.arange(23))
+    assert all(np.all(np.diff(p) == 1) for p in parts)
+
+
+def test_conformal_factor_is_the_finite_sample_quantile():
+    ratio = np.arange(1, 11, dtype=float)[:, None]      # 10 samples
+    # ceil(11 * 0.9) / 10 = 1.0: the largest
+    assert conformal_factor(ratio)[0] == 10.0
+    ratio = np.arange(1, 101, dtype=float)[:, None]
+    assert conformal_factor(ratio)[0] == 91.0           # ceil(101 * 0.9) = 91
+
+
+def test_the_head_learns_the_shape(trained):
+    X, Y, model, cv = trained
+    Xt, Yt = _stack(400, 1)
+    y, sd = model.shape.predict(model.standardize(Xt))
+    assert y.shape == sd.shape == (400, len(OUTPUTS))
+    rmse = np.sqrt(np.mean((y - Yt) ** 2, axis=0))
+    # the noise's RMS: sqrt(E[(0.3 + |u|)^2]) for u uniform in [-1, 1]
+    noise = np.sqrt(0.09 + 0.3 + 1 / 3)
+    assert np.all(rmse < 1.3 * noise), rmse
+    # far below the spread of the targets that move
+    moving = Yt.std(axis=0) > 5.0
+    assert moving.sum() >= 6 and np.all(rmse[moving] < 0.2 * Yt.std(axis=0)[moving])
+    assert len(cv['layer_rmse_mm']) == 4 and cv['lid_tilt_rmse_deg'] > 0
+
+
+def test_intervals_cover_90_percent_of_a_new_draw_and_widen_far_from_the_data(trained):
+    _, _, model, _ = trained
+    Xt, Yt = _stack(3000, 2)
+    Zt = model.standardize(Xt)
+    y, sd = model.shape.predict(Zt, model.guard.score(Zt))
+    inside = np.abs(y - Yt) <= Z90 * sd
+    cover = inside.mean(axis=0)
+    assert np.all((cover > 0.85) & (cover < 0.95)), cover
+    # an image far from the training data gets wider intervals, in proportion to its distance
+    far = model.standardize(Xt[:5] * 1.5)
+    score = model.guard.score(far)
+    _, sd_far = model.shape.predict(far, score)
+    _, sd_plain = model.shape.predict(far)
+    assert np.all(score > 2 * model.shape.score_ref)
+    assert np.allclose(sd_far, sd_plain * (score / model.shape.score_ref)[:, None])
+
+
+def test_calibration_keeps_the_wider_of_out_of_fold_and_held_out_runs():
+    from inflasense_estimator.shape import ShapeHead
+    rng = np.random.default_rng(0)
+    head = ShapeHead(np.zeros((2, 3)), np.zeros((2, 2)), np.zeros(2), np.ones(2), 1.0, 0.1,
+                     0.1, ('a', 'b'))
+    oof = rng.normal(0, 1, (4000, 2))
+    scores = np.ones(4000)
+    info = calibrate(head, oof, scores)
+    assert head.q90 == pytest.approx([Z90, Z90], rel=0.06)
+    assert 'q90_calibration' not in info
+    # another session: output a twice as wide, b as narrow as the training run
+    held = rng.normal(0, 1, (1000, 2)) * [2.0, 0.5]
+    info = calibrate(head, oof, scores, [(held, np.ones(1000))])
+    assert head.q90[0] == pytest.approx(2 * Z90, rel=0.1)
+    assert head.q90[1] == pytest.approx(info['q90_oof'][1])
+
+
+def test_the_guard_flags_what_it_never_saw_and_passes_what_it_did(trained):
+    X, _, model, cv = trained
+    Xt, _ = _stack(1000, 3)
+    g = model.guard
+    inside = g.score(model.standardize(Xt))
+    assert np.mean(inside > g.threshold) <= 0.01
+    # a failed light: a third of the features drop by 30 %
+    dark = Xt.copy()
+    dark[:, ::3] *= 0.7
+    assert np.mean(g.score(model.standardize(dark)) > g.threshold) >= 0.99
+    assert cv['guard_threshold'] == g.threshold
+
+
+def test_guard_threshold_is_learned_out_of_fold():
+    rng = np.random.default_rng(5)
+    Z = rng.normal(size=(2000, 8))
+    guard, oof = fit_guard(Z, reference=800)
+    assert oof.shape == (2000,) and np.all(oof > 0)
+    # the threshold lies above nearly every held-out score, by the margin
+    assert np.mean(oof > guard.threshold) < 0.001
+    assert guard.reference.shape == (800, 8)
+
+
+def test_version_2_file_round_trip(trained, tmp_path):
+    X, _, model, _ = trained
+    path = model.save(tmp_path / 'm.npz')
+    back = PositionModel.load(path)
+    Z = back.standardize(X[:10])
+    a, sa = back.shape.predict(Z)
+    b, sb = model.shape.predict(model.standardize(X[:10]))
+    assert np.array_equal(a, b) and np.array_equal(sa, sb)
+    assert back.guard.threshold == model.guard.threshold
+    assert np.array_equal(back.guard.score(Z), model.guard.score(Z))
+    assert back.meta['train_range_mm']['x'][0] < 0 < back.meta['train_range_mm']['x'][1]
+    # the z-only subset keeps the head and the guard
+    assert back.subset('z').shape is back.shape
+
+
+def test_a_version_1_file_is_read_as_the_svrs_alone(trained, tmp_path):
+    X, _, model, _ = trained
+    path = model.save(tmp_path / 'm.npz')
+
+    def to_v1(arrays, meta):
+        for k in [k for k in arrays if k.startswith(('shape_', 'guard_'))]:
+            del arrays[k]
+        meta.pop('shape')
+        meta.pop('guard')
+        meta['format_version'] = 1
+    old = PositionModel.load(_rewrite(path, tmp_path / 'v1.npz', to_v1))
+    assert old.shape is None and old.guard is None
+    assert np.array_equal(old.predict_mm(X[:5]), model.predict_mm(X[:5]))
+
+
+@pytest.mark.parametrize('change, words', [
+    (lambda a, m: m.update(format_version=3), 'format version 3'),
+    (lambda a, m: a.pop('shape_weights'), "'shape_weights'"),
+    (lambda a, m: a.__setitem__('shape_q90', -a['shape_q90']), 'interval factors'),
+    (lambda a, m: m['shape'].pop('score_ref'), 'score_ref'),
+    (lambda a, m: m['guard'].update(threshold=float('nan')), 'guard: bad values'),
+    (lambda a, m: a.__setitem__('guard_reference', a['guard_reference'][:, :3]),
+     'guard_reference'),
+    (lambda a, m: m['shape'].update(outputs='x'), 'outputs'),
+])
+def test_damaged_version_2_files_are_refused(trained, tmp_path, change, words):
+    _, _, model, _ = trained
+    path = model.save(tmp_path / 'm.npz')
+    bad = _rewrite(path, tmp_path / 'bad.npz', change)
+    with pytest.raises(ModelError, match=words):
+        PositionModel.load(bad)
+
+
+def test_cv_summary_reads_layers_and_lid_tilt():
+    Y = np.zeros((10, 27))
+    oof = Y.copy()
+    oof[:, 3] = 3.0          # layer 0 centre off by 3 mm in x
+    oof[:, 21 + 3] = 2.0     # the lid (layer 3) tilted 2 deg about x
+    s = shape_cv_summary(oof, Y)
+    assert s['layer_rmse_mm'] == pytest.approx([3.0, 0.0, 0.0, 0.0])
+    assert s['lid_tilt_rmse_deg'] == pytest.approx(2.0)
+    assert s['poi_rmse_mm'] == pytest.approx([0.0, 0.0, 0.0])

@@ -1,0 +1,130 @@
+"""estimator_node with the shape head and the guard, as a real process: /estimate/pose,
+/estimate/shape and /estimate/quality for every image, equal to the offline prediction; an
+image unlike the training data is flagged."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import wait_until
+from helpers.pipeline_bags import position_m, render
+
+from inflasense_estimator.model import PositionModel, fit_model
+from inflasense_estimator.shape import Z90, layer_slice, quat_to_rotvec_deg
+from inflasense_estimator.train import fit_shape
+from inflasense_features import extract_features
+
+H, W = 120, 160
+
+
+def _shape_targets(pos_m: np.ndarray) -> np.ndarray:
+    """poi (mm) and four layers that follow it: centres at a quarter, half, ... of it, tilted
+    with the lateral offset."""
+    mm = pos_m * 1000.0
+    cols = [mm]
+    for i in range(4):
+        f = (i + 1) / 4
+        cols.append(np.c_[mm[:, 0] * f, mm[:, 1] * f, mm[:, 2] * f,
+                          -mm[:, 1] * 0.5 * f, mm[:, 0] * 0.5 * f, np.zeros(len(mm))])
+    return np.hstack(cols)
+
+
+@pytest.fixture(scope='module')
+def model_file(tmp_path_factory):
+    pos = position_m(np.arange(400) / 10.0, seed=7)
+    X = np.array([extract_features(render(p, H, W), 3) for p in pos])
+    base = fit_model(X, pos * 1000.0, 3)
+    model, _ = fit_shape(base, X, _shape_targets(pos), progress=False, landmarks=200)
+    return model.save(tmp_path_factory.mktemp('model') / 'm.npz')
+
+
+def _image(arr, stamp_ns):
+    from sensor_msgs.msg import Image
+
+    from inflasense_common.images import array_to_image
+    from inflasense_common.stamps import fill_stamp
+    msg = array_to_image(arr, 'mono8', Image())
+    fill_stamp(msg.header.stamp, stamp_ns)
+    msg.header.frame_id = 'inflasense_camera'
+    return msg
+
+
+def _ns(msg) -> int:
+    return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
+
+def test_pose_shape_and_quality_of_every_image(procs, probe, model_file):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from geometry_msgs.msg import PointStamped, PoseArray, PoseWithCovarianceStamped
+    from sensor_msgs.msg import Image
+    procs.node('inflasense_features.node', '-p', 'S:=3', '-p', f'width:={W}',
+               '-p', f'height:={H}')
+    procs.node('inflasense_estimator.node', '-p', f'model_path:={model_file}')
+    for topic, cls in (('/estimate/position', PointStamped),
+                       ('/estimate/pose', PoseWithCovarianceStamped),
+                       ('/estimate/shape', PoseArray), ('/estimate/quality', DiagnosticArray),
+                       ('/diagnostics', DiagnosticArray)):
+        probe.subscribe(topic, cls)
+    pub = probe.node.create_publisher(Image, '/camera/image_raw', 10)
+    pos = position_m(np.arange(12) / 10.0 + 0.05, seed=8)
+    imgs = [render(p, H, W) for p in pos]
+    # an image unlike any of training: the pattern inverted (a failed light would darken it)
+    imgs.append(255 - imgs[0])
+    stamps = [2_000_000_000 + k * 10_000_000 for k in range(len(imgs))]
+
+    def answered():
+        if probe.count('/estimate/quality'):
+            return True
+        if pub.get_subscription_count():
+            pub.publish(_image(imgs[0], 1_000_000_000))
+        return False
+    wait_until(answered, 60, 'the quality of the warm-up image', poll=0.3)
+
+    def got(topic):
+        return {_ns(m): m for m in probe.messages(topic)}
+    for k, img in enumerate(imgs):
+        pub.publish(_image(img, stamps[k]))
+        wait_until(lambda t=stamps[k]: all(t in got(tp) for tp in (
+            '/estimate/pose', '/estimate/shape', '/estimate/quality')), 20,
+            f'pose, shape and quality of image {k}')
+    model = PositionModel.load(model_file)
+    for k, t in enumerate(stamps):
+        vec = extract_features(imgs[k], 3).astype(np.float32).astype(np.float64)
+        Z = model.standardize(vec)
+        score = model.guard.score(Z)
+        y, sd = model.shape.predict(Z, score)
+        y, sd = y[0], sd[0]
+        pose = got('/estimate/pose')[t]
+        assert pose.header.frame_id == 'inflasense_camera'
+        p = pose.pose.pose.position
+        assert np.allclose([p.x, p.y, p.z], y[:3] / 1000.0, atol=1e-9)
+        cov = np.asarray(pose.pose.covariance).reshape(6, 6)
+        assert np.allclose(np.diag(cov)[:3], (sd[:3] / 1000.0) ** 2, rtol=1e-9)
+        lid = layer_slice(3)
+        assert np.allclose(np.diag(cov)[3:], np.radians(sd[lid][3:]) ** 2, rtol=1e-9)
+        assert np.count_nonzero(cov - np.diag(np.diag(cov))) == 0
+        o = pose.pose.pose.orientation
+        assert np.allclose(quat_to_rotvec_deg(np.array([o.x, o.y, o.z, o.w]))[0], y[lid][3:],
+                           atol=1e-6)
+        shape = got('/estimate/shape')[t]
+        assert len(shape.poses) == 4
+        for i, ps in enumerate(shape.poses):
+            c = y[layer_slice(i)][:3] / 1000.0
+            assert np.allclose([ps.position.x, ps.position.y, ps.position.z], c, atol=1e-9)
+        q = got('/estimate/quality')[t].status[0]
+        vals = {kv.key: kv.value for kv in q.values}
+        assert float(vals['score']) == pytest.approx(float(score[0]), rel=1e-5)
+        assert float(vals['threshold']) == pytest.approx(model.guard.threshold, rel=1e-5)
+        flagged = k == len(imgs) - 1
+        assert vals['flagged'] == ('true' if flagged else 'false'), (k, vals)
+        assert q.level == (DiagnosticStatus.WARN if flagged else DiagnosticStatus.OK)
+        if flagged:
+            # the interval widens with the distance from the training data
+            assert np.all(sd[:3] > model.shape.q90[:3] / Z90 * 2)
+
+    def diag_flagged():
+        for msg in reversed(probe.messages('/diagnostics')):
+            for st in msg.status:
+                if 'estimator_node' in st.name:
+                    return {kv.key: kv.value for kv in st.values}.get('flagged')
+        return None
+    wait_until(lambda: diag_flagged() == '1', 10, 'the diagnostics to count 1 flagged image')
