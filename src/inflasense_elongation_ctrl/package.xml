@@ -9,6 +9,7 @@
 
   <exec_depend>inflasense_common</exec_depend>
   <exec_depend>inflasense_pressure</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>

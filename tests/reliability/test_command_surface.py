@@ -32,7 +32,10 @@ COMMANDS = {'elongation_ctrl_node': {'/elongation/setpoint'},
 DATA_FLOW = {'sim_node': {'/valves/duty'}, 'camera_node': {'/sim/state'},
              'features_node': {'/camera/image_raw'}, 'estimator_node': {'/features'},
              'tof_node': {'/sim/state'}, 'mocap_node': {'/sim/state'},
-             'pressure_node': {'/sim/state'}, 'elongation_ctrl_node': {'/estimate/position'},
+             'pressure_node': {'/sim/state'},
+             # the camera feedback with its image's quality and covariance (the guard)
+             'elongation_ctrl_node': {'/estimate/position', '/estimate/quality',
+                                      '/estimate/pose'},
              'setpoint_sequence': {'/estimate/position'}}   # waits for the first estimate
 # lockstep (the sim profile's default): the simulated time
 ANSWERS = '/sim/lockstep/answers'

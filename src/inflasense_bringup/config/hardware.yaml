@@ -115,6 +115,14 @@ elongation_ctrl_node:
     vent_after_s: 1.0              # if still stale after vent_after_s
     ref_tau_s: 0.5                 # the PI tracks the setpoint through this lag (2-DOF)
     p_max_pa: 350.0
+    # camera feedback guard: frames /estimate/quality flags or whose z std (/estimate/pose)
+    # exceeds max_z_std_m hold the last trusted pressure, then vent (docs/architecture.md)
+    guard: true
+    max_z_std_m: 0.003             # above the camera z RMSE, 1.7 / 2.5 mm undisturbed / laterally
+                                   # loaded (docs/results.md) [A]
+    hold_timeout_s: 2.0            # holding this long on untrusted frames vents
+    resume_frames: 5               # trusted frames in a row that end a hold (0.1 s at 50 Hz)
+    vent_resume_s: 1.0             # vented: trusted this long before the loop takes over
     # static elongation-pressure curve: identify on the rig with
     # `inflasense identify static-curve BAG` (holds on mocap feedback)
     ff_z_m: [0.0126, 0.0158, 0.0194, 0.0261, 0.035, 0.045, 0.0556, 0.0668, 0.0784, 0.0902,

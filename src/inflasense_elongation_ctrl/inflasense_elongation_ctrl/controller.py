@@ -29,6 +29,9 @@ import numpy as np
 
 from inflasense_pressure.controller import Slope
 
+#: the vent command (gauge Pa): pressure_node vents on a zero setpoint (inlet closed, outlet open)
+VENT_PA = 0.0
+
 
 @dataclass(frozen=True)
 class ElongationParams:
@@ -155,7 +158,7 @@ class ElongationController:
                 return self.last_output_pa
             self.integral_pa = 0.0
             self.last_output_pa = None
-            return 0.0                         # vent
+            return VENT_PA
         assert self.z_filtered is not None
         ff = static_feedforward(self.p.ff_z_m, self.p.ff_p_pa, self.z_setpoint)
         # 2-DOF: the feedforward makes the step at once; the PI works on the error against a
@@ -193,3 +196,34 @@ class ElongationController:
                 self.p.p_max_pa)
         self.last_output_pa = u
         return u
+
+    def hold(self, t: float) -> float | None:
+        """The step at ``t`` while the feedback is not trusted: the last pressure setpoint of a
+        trusted step, integrator and reference frozen. Before any (a start on untrusted
+        frames, or after a stale feedback vented) it is open loop on the best guess, as a
+        stale feedback's hold is: the feedforward plus the learned trim.
+
+        Returns None when there is nothing to command yet (no elongation setpoint)."""
+        self._t_last = t
+        if self.z_setpoint is None:
+            return None
+        if self.last_output_pa is None:
+            ff = static_feedforward(self.p.ff_z_m, self.p.ff_p_pa, self.z_setpoint)
+            return min(max(ff + self.integral_pa, self.p.p_min_pa), self.p.p_max_pa)
+        return self.last_output_pa
+
+    def vent(self, t: float) -> float | None:
+        """The step at ``t`` after a hold that lasted too long: the vent command. The
+        integrator keeps its value (the trim it learned), so the loop resumes without a
+        jump of it; None when there is nothing to command yet."""
+        self._t_last = t
+        if self.z_setpoint is None:
+            return None
+        self.last_output_pa = VENT_PA
+        return VENT_PA
+
+    def restart(self) -> None:
+        """Resume from a vent: the reference model starts again from the measured elongation
+        (the PI sees no step of error), the integrator's zone timer from zero."""
+        self.z_ref = self.z_filtered
+        self._outside_s = 0.0

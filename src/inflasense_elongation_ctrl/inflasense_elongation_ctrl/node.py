@@ -7,8 +7,19 @@ Publishes /pressure/setpoint (FluidPressure, absolute Pa) at ``rate_hz`` once an
 setpoint has arrived; when the feedback is stale it vents (atmospheric setpoint) or holds the
 last pressure (``stale_action``).
 
+Camera feedback is guarded (``guard``, see :mod:`.guard`): estimator_node also publishes, per
+image and with its stamp, /estimate/quality (DiagnosticArray, WARN: out of distribution) and
+/estimate/pose (PoseWithCovarianceStamped, covariance[14] the z variance). A frame flagged, or
+whose z standard deviation exceeds ``max_z_std_m``, is not trusted: the loop holds the last
+trusted pressure setpoint (integrator frozen), vents after ``hold_timeout_s`` of it, and
+resumes after ``resume_frames`` trusted frames (``vent_resume_s`` of them once vented). The
+quality and the covariance are waited for only while their topics have a publisher; without
+one the loop runs as it would unguarded. The state and its reason are in /diagnostics, and each
+change is logged.
+
 With ``use_sim_time`` (a lockstep simulation) the loop runs on /clock: its step at instant t waits
-for the feedback stamped t (the estimate of the frame it belongs to) and for setpoint_sequence's
+for the feedback stamped t (the estimate of the frame it belongs to, with its quality and
+covariance when the guard takes them) and for setpoint_sequence's
 report that the setpoints for t are out, takes the feedback and the elongation setpoints by
 stamp, and publishes its answer stamped t + 1 / rate_hz, the instant pressure_node applies it.
 Each step reports on /sim/lockstep, so /clock does not reach that instant before the answer went
@@ -37,6 +48,17 @@ from inflasense_common.params import check, declare_config
 from inflasense_common.stamps import fill_stamp, to_ns
 
 from .controller import ElongationController, ElongationParams
+from .guard import (
+    QUALITY_STATUS,
+    Change,
+    FeedbackGuard,
+    Frame,
+    FrameJoin,
+    GuardedLoop,
+    GuardParams,
+    GuardState,
+    Quality,
+)
 
 #: the command in this loop's lockstep reports (absolute Pa), and in the sequence's (m)
 ANSWER_KEY = 'pressure_setpoint_pa'
@@ -47,6 +69,11 @@ FEEDBACK_TOPICS = {
     'mocap': ('/mocap/pose', 'geometry_msgs.msg:PoseStamped'),
     'tof': ('/tof/range', 'sensor_msgs.msg:Range'),
 }
+#: what the guard reads beside the camera feedback (same stamp: the image's)
+QUALITY_TOPIC = '/estimate/quality'
+POSE_TOPIC = '/estimate/pose'
+#: index of the z variance in the 6x6 row-major covariance of /estimate/pose
+Z_VAR_INDEX = 14
 
 
 @dataclass(frozen=True)
@@ -97,6 +124,22 @@ class ElongationConfig:
     lockstep_wait_s: float = field(default=5.0, metadata={
         'description': 'sim time: a step waits this long (s, wall) for the feedback of its '
                        'instant, then runs without it (counted in /diagnostics)'})
+    guard: bool = field(default=True, metadata={
+        'description': 'camera feedback: hold, then vent, while /estimate/quality flags the '
+                       'frames or their z std (/estimate/pose covariance) exceeds max_z_std_m; '
+                       'each topic is used while it has a publisher'})
+    max_z_std_m: float = field(default=0.003, metadata={
+        'description': 'guard: highest z standard deviation (m) of a trusted frame'})
+    hold_timeout_s: float = field(default=2.0, metadata={
+        'description': 'guard: vent after holding this long (s) on untrusted feedback'})
+    resume_frames: int = field(default=5, metadata={
+        'description': 'guard: trusted frames in a row that end a hold'})
+    vent_resume_s: float = field(default=1.0, metadata={
+        'description': 'guard: once vented, resume after the feedback was trusted this long (s)'})
+    guard_wait_s: float = field(default=0.1, metadata={
+        'description': 'guard, wall clock: a frame waits this long (s) for its quality and '
+                       'covariance, then goes with what has come (on sim time it waits for '
+                       'them as for the feedback)'})
 
     def validate(self) -> None:
         check(self.feedback in FEEDBACK_TOPICS, 'feedback', 'camera, mocap or tof',
@@ -117,6 +160,12 @@ class ElongationConfig:
         check(self.filter_hz >= 0, 'filter_hz', '>= 0', self.filter_hz)
         check(self.i_zone_m > 0, 'i_zone_m', '> 0', self.i_zone_m)
         check(self.lockstep_wait_s > 0, 'lockstep_wait_s', '> 0', self.lockstep_wait_s)
+        check(self.guard_wait_s >= 0, 'guard_wait_s', '>= 0', self.guard_wait_s)
+        self.guard_params().validate()
+
+    def guard_params(self) -> GuardParams:
+        return GuardParams(max_z_std_m=self.max_z_std_m, hold_timeout_s=self.hold_timeout_s,
+                           resume_frames=self.resume_frames, vent_resume_s=self.vent_resume_s)
 
     def params(self) -> ElongationParams:
         return ElongationParams(
@@ -139,8 +188,21 @@ def feedback_z(kind: str, msg: Any, cfg: ElongationConfig) -> float:
     return cfg.tof_gain * float(msg.range) + cfg.tof_offset_m
 
 
+def quality_of(msg: Any) -> Quality | None:
+    """The image quality in a /estimate/quality DiagnosticArray (None: no such status; an
+    estimator in a namespace prefixes its name)."""
+    for st in msg.status:
+        if st.name == QUALITY_STATUS or st.name.endswith('/' + QUALITY_STATUS):
+            values = {kv.key: kv.value for kv in st.values}
+            level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
+            flagged = level >= WARN or values.get('flagged', '').lower() == 'true'
+            return Quality(flagged, values.get('score', ''), values.get('threshold', ''))
+    return None
+
+
 class ElongationNode(Node):
-    """The elongation loop as a node (a thin shell over :class:`ElongationController`)."""
+    """The elongation loop as a node (a thin shell over :class:`ElongationController` and
+    :class:`~inflasense_elongation_ctrl.guard.FeedbackGuard`)."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('elongation_ctrl_node', **kwargs)
@@ -151,12 +213,17 @@ class ElongationNode(Node):
         from sensor_msgs.msg import FluidPressure
         self.cfg = declare_config(self, ElongationConfig)
         self.ctrl = ElongationController(self.cfg.params())
+        self.guard = FeedbackGuard(self.cfg.guard_params())
+        self.guarded = self.cfg.guard and self.cfg.feedback == 'camera'
+        self.loop = GuardedLoop(self.ctrl, self.guard if self.guarded else None)
         self.clock = StepClock(self)
         self._period_ns = int(round(1e9 / self.cfg.rate_hz))
-        # sim time: inputs by stamp, applied when the step of their instant runs
+        # sim time: inputs by stamp, applied when the step of their instant runs; the feedback
+        # joined with its image's quality and covariance (wall clock too)
         self._setpoints = StampQueue()
-        self._feedback = StampQueue()
-        self._fb_newest = -1          # newest feedback stamp received
+        self._frames = FrameJoin()
+        self._need_quality = False    # the guard's topics have a publisher: wait for them
+        self._need_variance = False
         self._pending = PendingSteps(self._period_ns, self.cfg.lockstep_wait_s)
         self._last_step_ns = -1
         self.lockstep_timeouts = 0
@@ -167,6 +234,14 @@ class ElongationNode(Node):
                                  qos('/elongation/setpoint'))
         self.create_subscription(getattr(importlib.import_module(mod), name), topic,
                                  self._on_feedback, qos(topic))
+        if self.guarded:
+            from diagnostic_msgs.msg import DiagnosticArray
+            from geometry_msgs.msg import PoseWithCovarianceStamped
+            self.create_subscription(DiagnosticArray, QUALITY_TOPIC, self._on_quality,
+                                     qos(QUALITY_TOPIC))
+            self.create_subscription(PoseWithCovarianceStamped, POSE_TOPIC, self._on_pose,
+                                     qos(POSE_TOPIC))
+            self._watch_guard_inputs()
         self._FluidPressure = FluidPressure
         self._pub = self.create_publisher(FluidPressure, '/pressure/setpoint',
                                           qos('/pressure/setpoint'))
@@ -175,25 +250,91 @@ class ElongationNode(Node):
         self._diag = Diagnostics(self, self._status)
         self.create_timer(1.0 / self.cfg.rate_hz, self._tick)
         self.lockstep = LockstepReporter(self, clock_lead_s=1.0 / self.cfg.rate_hz)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.clock.sim:
             self._gate = LockstepGate(self, on_change=self._run_ready)
-            self.create_timer(0.1, self._check_wait, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.create_timer(0.1, self._check_wait, clock=steady)
+        if self.guarded:
+            self.create_timer(0.1, self._watch_guard_inputs, clock=steady)
         self.lockstep.join()
         self.get_logger().info(f'elongation loop at {self.cfg.rate_hz:g} Hz on {topic} '
-                               f'({self.cfg.feedback} feedback)')
+                               f'({self.cfg.feedback} feedback'
+                               + (', guarded by ' + QUALITY_TOPIC + ' and ' + POSE_TOPIC
+                                  if self.guarded else '') + ')')
+
+    def _watch_guard_inputs(self) -> None:
+        """Wait for the quality and covariance of each frame only while someone publishes
+        them (an estimator without them leaves the loop as it is unguarded)."""
+        q = self.count_publishers(QUALITY_TOPIC) > 0
+        v = self.count_publishers(POSE_TOPIC) > 0
+        if (q, v) != (self._need_quality, self._need_variance):
+            self.get_logger().info(
+                'feedback guard inputs: '
+                + (', '.join(t for t, on in ((QUALITY_TOPIC, q), (POSE_TOPIC, v)) if on)
+                   or 'none (unguarded)'))
+        self._need_quality, self._need_variance = q, v
 
     def _on_feedback(self, msg: Any) -> None:
         z = feedback_z(self.cfg.feedback, msg, self.cfg)
         if not self.clock.sim:
-            if self.ctrl.feedback(time.monotonic(), z):
-                self._fb_rate.tick()
+            self._frames.add_position(to_ns(msg.header.stamp), z, time.monotonic())
+            self._deliver_ready()
             return
         stamp = to_ns(msg.header.stamp)
         if stamp <= self._last_step_ns:
             self.late_inputs += 1
-        self._feedback.push(stamp, z)
-        self._fb_newest = max(self._fb_newest, stamp)
+        self._frames.add_position(stamp, z)
         self._run_ready()
+
+    def _on_quality(self, msg: Any) -> None:
+        quality = quality_of(msg)
+        if quality is None:
+            return
+        stamp = to_ns(msg.header.stamp)
+        if self.clock.sim and stamp <= self._last_step_ns:
+            self.late_inputs += 1
+        self._frames.add_quality(stamp, quality)
+        self._inputs_changed()
+
+    def _on_pose(self, msg: Any) -> None:
+        stamp = to_ns(msg.header.stamp)
+        if self.clock.sim and stamp <= self._last_step_ns:
+            self.late_inputs += 1
+        self._frames.add_variance(stamp, float(msg.pose.covariance[Z_VAR_INDEX]))
+        self._inputs_changed()
+
+    def _inputs_changed(self) -> None:
+        if self.clock.sim:
+            self._run_ready()
+        else:
+            self._deliver_ready()
+
+    def _deliver_ready(self) -> None:
+        """Wall clock: the frames whose parts have come (or waited guard_wait_s) go in."""
+        now = time.monotonic()
+        for frame in self._frames.take_ready(now, self.cfg.guard_wait_s, self._need_quality,
+                                             self._need_variance):
+            self._deliver(frame, now)
+
+    def _deliver(self, frame: Frame, t: float) -> None:
+        """A feedback frame of (image) time ``t``: judged by the guard, to the filter if
+        trusted."""
+        fed, change = self.loop.frame(t, frame)
+        if fed:
+            self._fb_rate.tick()
+        if change is not None:
+            self._log_change(change)
+
+    def _log_change(self, c: Change) -> None:
+        text = f'feedback guard: {c.old.value} -> {c.new.value}: {c.reason}'
+        log = self.get_logger()
+        # one call site per new state: each is throttled on its own
+        if c.new is GuardState.HOLDING:
+            log.warning(text + ' (holding the last trusted pressure)', throttle_duration_sec=1.0)
+        elif c.new is GuardState.VENTED:
+            log.warning(text + ' (venting)', throttle_duration_sec=1.0)
+        else:
+            log.info(text, throttle_duration_sec=1.0)
 
     def _on_setpoint(self, msg: Any) -> None:
         if self.clock.sim:
@@ -216,14 +357,23 @@ class ElongationNode(Node):
 
     def _tick(self) -> None:
         if not self.clock.sim:
+            self._deliver_ready()
             self._step(self.clock.now_s(), None)
             return
         self._pending.add_due(self.clock.now_ns())
         self._run_ready()
 
+    def _inputs_in(self, u_ns: int) -> bool:
+        """Sim time: the feedback stamped ``u_ns`` has come, with the parts the guard waits
+        for (each sender publishes in stamp order)."""
+        f = self._frames
+        return (f.newest_position >= u_ns
+                and (not self._need_quality or f.newest_quality >= u_ns)
+                and (not self._need_variance or f.newest_variance >= u_ns))
+
     def _run_ready(self, force: bool = False) -> None:
         """Sim time: run the pending steps whose feedback has come (all of them with force)."""
-        while self._pending and (force or (self._fb_newest >= self._pending.head_ns
+        while self._pending and (force or (self._inputs_in(self._pending.head_ns)
                                            and self._gate.allows(self._pending.head_ns))):
             t_ns = self._pending.pop()
             self._last_step_ns = t_ns
@@ -232,9 +382,8 @@ class ElongationNode(Node):
                     self._setpoints.push(stamp, float(value))
             for _, z in self._setpoints.take(t_ns):
                 self._take_setpoint(z)
-            for stamp, z in self._feedback.take(t_ns):
-                if self.ctrl.feedback(self.clock.stamp_s(stamp), z):
-                    self._fb_rate.tick()
+            for frame in self._frames.take(t_ns):
+                self._deliver(frame, self.clock.stamp_s(frame.stamp_ns))
             p = self._step(self.clock.stamp_s(t_ns), t_ns + self._period_ns)
             self.lockstep.report(t_ns + self._period_ns, **{
                 ANSWER_KEY: '' if p is None else repr(P_ATM_PA + p)})
@@ -254,7 +403,9 @@ class ElongationNode(Node):
         """One control step at ``t``; the answer (gauge Pa, None: none) is stamped
         ``effective_ns`` (now if None)."""
         was_stale = self.ctrl.stale
-        p = self.ctrl.update(t)
+        p, change = self.loop.step(t)
+        if change is not None:
+            self._log_change(change)
         if self.ctrl.stale != was_stale:
             if self.ctrl.stale:
                 self.get_logger().warning(
@@ -277,12 +428,27 @@ class ElongationNode(Node):
 
     def _status(self) -> tuple[int, str, dict[str, Any]]:
         c = self.ctrl
-        level = WARN if c.stale and c.z_setpoint is not None else OK
-        return level, 'feedback stale' if level else 'ok', {
+        g = self.guard
+        active = c.z_setpoint is not None
+        if self.guarded and g.state is not GuardState.TRACKING:
+            level, message = WARN, f'{g.state.value}: {g.reason}'
+        elif c.stale and active:
+            level, message = WARN, 'feedback stale'
+        else:
+            level, message = OK, 'ok'
+        guard = {}
+        if self.guarded:
+            inputs = [t for t, on in ((QUALITY_TOPIC, self._need_quality),
+                                      (POSE_TOPIC, self._need_variance)) if on]
+            guard = {'guard': g.state.value, 'guard_reason': g.reason,
+                     'guard_since_s': g.since_s, 'guard_changes': g.changes,
+                     'guard_inputs': ' '.join(inputs) or 'none'}
+        return level, message, {
             'rate_hz': f'{self._rate.rate_hz():.1f}',
             'feedback_rate_hz': f'{self._fb_rate.rate_hz():.1f}', 'feedback': self.cfg.feedback,
             'z_setpoint_m': c.z_setpoint, 'z_filtered_m': c.z_filtered,
             'pressure_setpoint_gauge_pa': c.last_output_pa, 'integral_pa': c.integral_pa,
+            **({'guard': 'off'} if not self.guarded else guard),
             **({'lockstep_timeouts': self.lockstep_timeouts, 'late_inputs': self.late_inputs}
                if self.clock.sim else {})}
 
