@@ -102,7 +102,8 @@ def test_defaults_write_the_tables_in_order_and_the_stamp(demo_dir: Path) -> Non
     text = (demo_dir / 'docs' / 'results.md').read_text()
     heads = [ln for ln in text.splitlines() if ln.startswith('## ')]
     assert heads == ['## Against the paper', '## Training', '## Replay evaluation',
-                     '## Closed loop', '## Speed']
+                     '## Beyond the paper', '## Closed loop', '## Speed']
+    assert 'The model has no shape head' in text
     # the paper table, from inflasense_bringup.paper's side_by_side, as Markdown
     assert '| camera RMSE x (mm), lateral test | 2.77 | 0.62 |' in text
     assert '| ToF z RMSE laterally disturbed (mm) | 6.19 | 5.83 |' in text
@@ -128,6 +129,27 @@ def test_defaults_write_the_tables_in_order_and_the_stamp(demo_dir: Path) -> Non
     assert re.search(r'^- date: \d{4}-\d\d-\d\d \d\d:\d\d UTC$', text, re.M)
     assert '- commit: unknown (not a git checkout)' in text
     assert text.index('- commit:') < text.index('## Against the paper')
+
+
+def test_beyond_the_paper_with_the_shape_head_and_the_fault_runs(demo_dir: Path) -> None:
+    run = demo_dir / 'bags' / 'reproduce' / 'seed1'
+    shape = {'shape': {'rmse_mm': [0.6, 1.3, 2.2, 3.5], 'tilt_rmse_deg': [1.0, 1.9, 2.7, 3.1]},
+             'pose': {'rmse_mm': {'x': 2.49, 'y': 1.61, 'z': 2.47}, 'tilt_rmse_deg': 3.11},
+             'uncertainty': {'coverage_90': {'x': 0.932, 'y': 0.88, 'z': 0.862}},
+             'ood': {'false_alarm_rate': 0.0}}
+    (run / 'eval.json').write_text(json.dumps({**EVAL, **shape}))
+    fault = {'ood': {'fault': 'smear', 'fault_at_s': 10.0, 'detection_rate': 0.885,
+                     'faulted_frames': 200, 'false_alarm_rate': 0.0},
+             'pose': {'rmse_mm': {'x': 9.0, 'y': 8.0, 'z': 7.0}}}
+    (run / 'fault_smear.json').write_text(json.dumps(fault))
+    assert results.main(_parse([])) == 0
+    text = (demo_dir / 'docs' / 'results.md').read_text()
+    assert '| lid tilt RMSE (deg) | 3.11 | <= 1 |' in text
+    assert '| layer centre 3-D RMSE, base up, the lid last (mm) | 0.60 / 1.30 / 2.20 / 3.50 |' \
+        in text
+    assert '| 90 % intervals holding the truth x / y / z | 93.2% / 88.0% / 86.2% | 85-95 % |' \
+        in text
+    assert '88.5% of 200; 0.00%; 9.00 / 8.00 / 7.00 | flagged |' in text
 
 
 def test_rerun_replaces_the_file(demo_dir: Path) -> None:

@@ -126,3 +126,53 @@ def test_feature_cache_is_reused_and_keyed_on_the_bag(tmp_path, bags, monkeypatc
     other = write_synthetic_bag(tmp_path / 'other', 10, seed=9)
     load_dataset([other], sizes=(3,), workers=1, progress=False, cache_dir=cache)
     assert len(list(cache.glob('*.npz'))) == 2
+
+
+@pytest.fixture(scope='module')
+def shape_bags(tmp_path_factory):
+    """Two small generated runs of the simulator (they hold /mocap/shape)."""
+    from inflasense_sim.dataset import GenerateSpec, generate
+    d = tmp_path_factory.mktemp('shape_bags')
+    out = []
+    for name, scenario, seed in (('collect', 'collect', 31), ('cal', 'lateral', 32)):
+        generate(d / name, GenerateSpec(scenario, 120, seed), workers=0, progress=False)
+        out.append(d / name)
+    return out
+
+
+def test_dataset_pairs_every_layer_with_the_simulator_truth(shape_bags):
+    from inflasense_bag.bagio import BagReader, deserialize
+    from inflasense_estimator.dataset import load_dataset
+    from inflasense_estimator.shape import rotvec_deg_to_quat
+    from inflasense_sim.state import N_BELLOWS, SimState
+    ds = load_dataset([shape_bags[0]], (3,), workers=1, progress=False)
+    assert ds.shape is not None and ds.shape.shape == (ds.n, 6 * N_BELLOWS)
+    truth = {}
+    with BagReader(shape_bags[0]) as bag:
+        for m in bag.messages(['/sim/state']):
+            for st in SimState.batch_from_array(deserialize(m.data, m.msgtype).data):
+                truth[st.t_ns] = st
+    for k in range(0, ds.n, 17):
+        st = truth[int(ds.stamps_ns[k])]
+        for i, lay in enumerate(st.layers):
+            got = ds.shape[k, 6 * i:6 * i + 6]
+            # the centre within the mocap's error (0.15 mm mean absolute, a few sigma)
+            assert np.allclose(got[:3], np.array([lay.x, lay.y, lay.z]) * 1000.0, atol=1.0)
+        lid_q = rotvec_deg_to_quat(ds.shape[k, 6 * 3 + 3:6 * 3 + 6])[0]
+        assert abs(abs(np.dot(lid_q, st.quat)) - 1.0) < 1e-4     # the lid carries the twist
+
+
+def test_train_with_calibration_gives_the_shape_head_and_the_guard(tmp_path, shape_bags):
+    from inflasense_estimator.model import PositionModel
+    from inflasense_estimator.train import train
+    rep = train([shape_bags[0]], tmp_path / 'm.npz', progress=False,
+                calibration=[shape_bags[1]])
+    m = PositionModel.load(tmp_path / 'm.npz')
+    assert m.shape is not None and m.guard is not None
+    iv = rep.shape_cv['intervals']
+    assert iv['calibration_samples'] > 0 and len(iv['q90_calibration']) == 27
+    assert np.allclose(m.shape.q90, np.maximum(np.maximum(iv['q90_oof'],
+                                                          iv['q90_calibration']), 1e-3))
+    assert 'shape head and guard' in rep.text()
+    no = train([shape_bags[0]], tmp_path / 'n.npz', progress=False, shape=False)
+    assert no.model.shape is None and 'no /mocap/shape' not in no.text()

@@ -14,7 +14,7 @@ from typing import Any, NamedTuple
 def _graph_pose_rate(b: dict) -> float | None:
     """Poses per second of the graph benchmark (images sent per second x the share with a pose);
     None for a model without the shape head."""
-    fps, sent, poses = (_get(b, 'graph', k) for k in ('fps', 'sent', 'poses'))
+    fps, sent, poses = (_get(b, 'sections', 'graph', k) for k in ('fps', 'sent', 'poses'))
     if not (fps and sent and poses):
         return None
     return fps * poses / sent

@@ -360,6 +360,52 @@ def replay_section(ev: dict[str, Any]) -> list[str]:
             *_table(['figure', 'value'], rows)]
 
 
+def _fault_evals(run: Path) -> dict[str, dict[str, Any]]:
+    """The evaluations of the fault runs beside the replay's (``fault_<name>.json``)."""
+    out = {}
+    for p in sorted(run.glob('fault_*.json')):
+        try:
+            out[p.stem[len('fault_'):]] = json.loads(p.read_text())
+        except (OSError, ValueError):
+            continue
+    return out
+
+
+def beyond_section(ev: dict[str, Any], faults: dict[str, dict[str, Any]]) -> list[str]:
+    """Every layer, the lid's pose, the intervals and the guard (docs/estimator.md)."""
+    shape, pose, unc, ood = (ev.get(k) or {} for k in ('shape', 'pose', 'uncertainty', 'ood'))
+    if not (shape or pose or unc or ood):
+        return ['## Beyond the paper', '', 'The model has no shape head (its training bags held '
+                'no /mocap/shape).']
+    r = pose.get('rmse_mm') or {}
+    cov = unc.get('coverage_90') or {}
+    rows = [['lid position RMSE x / y / z (mm), /estimate/pose',
+             ' / '.join(_num(r.get(a)) for a in 'xyz'), '<= 2.77 / 1.65 / 2.33'],
+            ['lid tilt RMSE (deg)', _num(pose.get('tilt_rmse_deg')), '<= 1'],
+            ['layer centre 3-D RMSE, base up, the lid last (mm)',
+             ' / '.join(_num(v) for v in shape.get('rmse_mm') or []), '<= 2 each'],
+            ['layer tilt RMSE, base up (deg)',
+             ' / '.join(_num(v) for v in shape.get('tilt_rmse_deg') or []), ''],
+            ['90 % intervals holding the truth x / y / z',
+             ' / '.join(_num(cov.get(a), '{:.1%}') for a in 'xyz'), '85-95 %'],
+            ['guard false alarms on the test run', _num(ood.get('false_alarm_rate'), '{:.2%}'),
+             '<= 1 %']]
+    for name, fe in faults.items():
+        fo = fe.get('ood') or {}
+        fr = (fe.get('pose') or {}).get('rmse_mm') or {}
+        rows.append([f'fault `{name}` (from {_num(fo.get("fault_at_s"), "{:g}")} s): flagged '
+                     'share of faulted frames; false alarms before; lid RMSE x / y / z (mm)',
+                     f'{_num(fo.get("detection_rate"), "{:.1%}")} of '
+                     f'{fo.get("faulted_frames", "?")}; '
+                     f'{_num(fo.get("false_alarm_rate"), "{:.2%}")}; '
+                     + ' / '.join(_num(fr.get(a)) for a in 'xyz'), 'flagged'])
+    lines = ['## Beyond the paper', '',
+             'The shape head, its calibrated intervals and the out-of-distribution guard on the '
+             'same test run, and the guard on a lateral run of each simulator fault '
+             '(docs/estimator.md):', '']
+    return lines + _table(['figure', 'this run', 'target'], rows)
+
+
 def control_section(control: dict[str, Any]) -> list[str]:
     c = control.get('control') or {}
     rmse = control.get('rmse_mm') or {}
@@ -452,6 +498,7 @@ def render(inputs: Inputs, *, now: _dt.datetime | None = None) -> str:
              *paper_section(ev, train, control, search), '',
              *train_section(train, inputs.train_txt), '',
              *replay_section(ev), '',
+             *beyond_section(ev, _fault_evals(inputs.eval_json.parent)), '',
              *control_section(control)]
     if bench is not None and inputs.bench_json is not None:
         lines += ['', *speed_section(bench, inputs.bench_json)]

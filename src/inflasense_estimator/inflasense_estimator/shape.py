@@ -11,7 +11,8 @@ Three parts of a model file besides the paper's SVRs (:mod:`inflasense_estimator
   about the actuator's axis).
 - Calibrated intervals: split conformal calibration. Each output's interval is ``q s(x)``,
   where ``s(x) = max(1, d(x) / d_ref)`` grows with the image's distance ``d`` from the training
-  data (the guard's score, ``d_ref`` its median on held-out training data) and ``q`` is the
+  data (the guard's score; ``d_ref`` its 90 % quantile on held-out training data, so nine in
+  ten ordinary images keep the plain width) and ``q`` is the
   conformal quantile of ``|error| / s`` on held-out data: out-of-fold errors of the training run
   (cut into contiguous blocks of time, each predicted by a head fitted on the others: a block is
   a stretch of the run the fit never saw, as a new run is) and, when given, the errors on
@@ -36,6 +37,8 @@ N_LAYERS = 4
 #: z of the normal's 5 % / 95 % points: a 90 % central interval is +-1.645 sigma
 Z90 = 1.6448536269514722
 LAYER_FIELDS = ('x', 'y', 'z', 'rx', 'ry', 'rz')
+#: the quantile of the held-out guard scores from which the intervals widen
+SCALE_QUANTILE = 0.9
 #: the narrowest interval half-width (mm or deg)
 Q90_FLOOR = 1e-3
 
@@ -219,14 +222,15 @@ def calibrate(head: ShapeHead, oof_error: np.ndarray, oof_score: np.ndarray,
 
     Args:
         oof_error: (n, n_out) out-of-fold errors of the training run.
-        oof_score: (n,) out-of-fold guard scores of the same rows (``d_ref`` is their median).
+        oof_score: (n,) out-of-fold guard scores of the same rows (``d_ref`` is their
+            :data:`SCALE_QUANTILE` quantile).
         held_out: (errors (m, n_out) of the fitted head, guard scores (m,)) of calibration runs
             of other sessions.
 
     Returns:
         what was used: the quantiles from each source (for the report and the model file).
     """
-    head.score_ref = float(np.median(oof_score))
+    head.score_ref = float(np.quantile(oof_score, SCALE_QUANTILE))
     q_oof = conformal_factor(np.abs(oof_error) / head.scale(oof_score)[:, None])
     q = q_oof
     info: dict[str, Any] = {'method': 'split conformal, 90 %', 'q90_oof': q_oof.tolist(),

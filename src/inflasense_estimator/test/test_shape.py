@@ -1,9 +1,10 @@
 """The shape head, its intervals and the guard: what they learn, what their files hold."""
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
-from test_model import _rewrite
 
 from inflasense_estimator.model import ModelError, PositionModel, fit_model
 from inflasense_estimator.shape import (
@@ -156,6 +157,16 @@ def test_version_2_file_round_trip(trained, tmp_path):
     assert back.meta['train_range_mm']['x'][0] < 0 < back.meta['train_range_mm']['x'][1]
     # the z-only subset keeps the head and the guard
     assert back.subset('z').shape is back.shape
+
+
+def _rewrite(src, dst, change):
+    """A copy of the model file ``src`` at ``dst`` with ``change(arrays, meta)`` applied."""
+    z = dict(np.load(src, allow_pickle=False))
+    meta = json.loads(z.pop('meta_json').tobytes().decode())
+    change(z, meta)
+    with open(dst, 'wb') as fh:
+        np.savez(fh, meta_json=np.frombuffer(json.dumps(meta).encode(), np.uint8), **z)
+    return dst
 
 
 def test_a_version_1_file_is_read_as_the_svrs_alone(trained, tmp_path):

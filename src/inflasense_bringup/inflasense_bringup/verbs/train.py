@@ -51,12 +51,17 @@ def main(args: argparse.Namespace) -> int:
         from pathlib import Path
 
         from inflasense_estimator.dataset import load_dataset
-        from inflasense_estimator.train import FEATURE_COMBOS, compare_features, compare_table
+        from inflasense_estimator.train import (
+            FEATURE_COMBOS,
+            compare_document,
+            compare_features,
+            compare_table,
+        )
         data = load_dataset(args.bags, sorted({s for _, ss, _ in FEATURE_COMBOS for s in ss}),
                             workers=args.workers, progress=not args.quiet,
                             cache_dir=args.cache)
         table = compare_table(compare_features(data, progress=not args.quiet))
-        Path(args.compare_features).write_text(table + '\n')
+        Path(args.compare_features).write_text(compare_document(table, args.bags, data.n))
         print(table)
         print(f'wrote {args.compare_features}')
     print(f'total {time.perf_counter() - t0:.1f} s')
