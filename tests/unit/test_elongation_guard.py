@@ -208,6 +208,20 @@ def test_a_stopped_feedback_still_vents_a_hold():
     assert loop.state is GuardState.VENTED and p == VENT_PA
 
 
+def test_a_hold_whose_frames_stop_vents_as_a_stale_feedback_does():
+    """The estimator stops right after a flagged frame: the loop vents after the stale
+    feedback's feedback_timeout_s + vent_after_s (1.2 s here), not the hold's 5 s."""
+    loop, plant = settled(hold_timeout_s=5.0)
+    run(loop, plant, 4.0, 0.1, quality=BAD)
+    out = [loop.step(4.1 + k * DT)[0] for k in range(80)]  # 1.6 s of steps, no frames
+    t = 4.1 + np.arange(80) * DT
+    last_frame = 4.08
+    stale = t - last_frame > 0.2 + 1.0
+    assert all(p == VENT_PA for p, st in zip(out, stale, strict=True) if st)
+    assert all(p > 100.0 for p, st in zip(out, stale, strict=True) if not st)
+    assert loop.state is GuardState.HOLDING        # the guard's own timeout has not run out
+
+
 def test_frame_join_by_stamp_in_any_order():
     j = FrameJoin()
     j.add_quality(20 * MS, BAD)                            # before its position

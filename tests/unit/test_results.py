@@ -149,7 +149,7 @@ def test_beyond_the_paper_with_the_shape_head_and_the_fault_runs(demo_dir: Path)
         in text
     assert '| 90 % intervals holding the truth x / y / z | 93.2% / 88.0% / 86.2% | 85-95 % |' \
         in text
-    assert '88.5% of 200; 0.00%; 9.00 / 8.00 / 7.00 | flagged |' in text
+    assert '88.5% of 200; 0.00%; 9.00 / 8.00 / 7.00 | flagged; <= 1 % |' in text
 
 
 def test_rerun_replaces_the_file(demo_dir: Path) -> None:

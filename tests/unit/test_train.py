@@ -176,3 +176,44 @@ def test_train_with_calibration_gives_the_shape_head_and_the_guard(tmp_path, sha
     assert 'shape head and guard' in rep.text()
     no = train([shape_bags[0]], tmp_path / 'n.npz', progress=False, shape=False)
     assert no.model.shape is None and 'no /mocap/shape' not in no.text()
+
+
+def test_an_occluded_layer_is_left_out_of_the_shape_and_not_of_the_svrs(tmp_path):
+    """A Vicon ring without a pose (NaN) costs that image its shape truth only."""
+    from geometry_msgs.msg import Pose, PoseArray
+    from helpers.pipeline_bags import NS
+
+    from inflasense_bag.bagio import BagWriter
+    from inflasense_common.stamps import fill_stamp
+    from inflasense_estimator.dataset import read_shape
+    bag = write_synthetic_bag(tmp_path / 'b', 30, seed=3)
+    t0 = 1_700_000_000 * NS
+    with BagWriter(tmp_path / 'shape') as w:
+        w.add_topic('/mocap/shape', 'geometry_msgs/msg/PoseArray')
+        for k in range(int(3.1 / 0.005)):
+            t = t0 + k * 5_000_000
+            msg = PoseArray()
+            fill_stamp(msg.header.stamp, t)
+            for i in range(4):
+                p = Pose()
+                p.position.z = 0.01 * (i + 1)
+                p.orientation.w = 1.0
+                if i == 2 and 1.0 <= k * 0.005 < 1.5:     # ring 2 occluded for 0.5 s
+                    p.position.x = p.orientation.w = float('nan')
+                msg.poses.append(p)
+            w.write_msg('/mocap/shape', t, msg)
+    # the same bag with its /mocap/shape: copy the synthetic bag's topics in
+    from inflasense_bag.bagio import BagReader
+    merged = tmp_path / 'merged'
+    with BagWriter(merged) as w, BagReader(bag) as a, BagReader(tmp_path / 'shape') as b:
+        for topic, (msgtype, _n) in {**a.topics, **b.topics}.items():
+            w.add_topic(topic, msgtype)
+        for m in sorted([*a.messages(), *b.messages()], key=lambda m: m.t_ns):
+            w.write(m.topic, m.t_ns, m.data)
+    t, v = read_shape(merged)
+    assert np.isnan(v[:, 12:18]).any() and np.isfinite(v[:, 18:]).all()
+    ds = load_dataset([merged], (3,), workers=1, progress=False)
+    plain = load_dataset([bag], (3,), workers=1, progress=False)
+    assert ds.n == plain.n                                   # the SVRs keep every image
+    lost = ~np.isfinite(ds.shape).all(axis=1)
+    assert 3 <= lost.sum() <= 7                              # 0.5 s of 10 Hz images

@@ -471,10 +471,13 @@ def shape_eval(path: str | Path, stamps_ns: np.ndarray, extra: dict[str, dict[in
     pose = _rows(extra.get('pose', {}), stamps_ns, 13)
     t_truth, p_truth = read_truth(path)
     poi_true = interpolate_truth(t_truth, p_truth, stamps_ns)[0] * 1000.0
-    q = read_series(path, {TRUTH_TOPIC: lambda m: (
-        m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
-        m.pose.orientation.w)})[TRUTH_TOPIC]
-    lid_true_rv = _rotvec_deg(interpolate_truth(q.t_ns, q.values, stamps_ns)[0])
+    if n_layers and np.isfinite(shape_true[:, -1, 3:]).any():
+        lid_true_rv = shape_true[:, -1, 3:].copy()       # the lid of /mocap/shape
+    else:   # the marker frame's orientation, as rotation vectors before interpolating them
+        q = read_series(path, {TRUTH_TOPIC: lambda m: (
+            m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+            m.pose.orientation.w)})[TRUTH_TOPIC]
+        lid_true_rv = interpolate_truth(q.t_ns, _rotvec_deg(q.values), stamps_ns)[0]
     quality = _rows(extra.get('quality', {}), stamps_ns, 3)
     fault, at = fault_of(path)
     faulted = np.zeros(n, bool)

@@ -132,7 +132,7 @@ def beyond_the_paper(ev: dict[str, Any], faults: dict[str, dict[str, Any]] | Non
                      f'{_f(fo.get("detection_rate"), "{:.1%}")} of '
                      f'{fo.get("faulted_frames", "n/a")} faulted frames, false alarms '
                      f'{_f(fo.get("false_alarm_rate"), "{:.2%}")} of '
-                     f'{fo.get("ordinary_frames", "n/a")} before')
+                     f'{fo.get("ordinary_frames", "n/a")} ordinary')
     return '\n'.join(lines)
 
 

@@ -258,7 +258,10 @@ def replay(bag_path: str | Path, model_path: str | Path, S: int, *, rate: float 
         while time.monotonic() < deadline:
             with lock:
                 n = len(want & received.keys())
-            if n == len(want):
+                # a model with the shape head publishes its pose, shape and quality just
+                # after the position: wait for those of the last frames too
+                extra_done = all(want <= rows.keys() for rows in extra.values() if rows)
+            if n == len(want) and extra_done:
                 break
             if n != last_n:      # still arriving: keep the full tail time from now
                 last_n = n

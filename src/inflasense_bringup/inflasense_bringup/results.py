@@ -394,11 +394,12 @@ def beyond_section(ev: dict[str, Any], faults: dict[str, dict[str, Any]]) -> lis
         fo = fe.get('ood') or {}
         fr = (fe.get('pose') or {}).get('rmse_mm') or {}
         rows.append([f'fault `{name}` (from {_num(fo.get("fault_at_s"), "{:g}")} s): flagged '
-                     'share of faulted frames; false alarms before; lid RMSE x / y / z (mm)',
+                     'share of faulted frames; false alarms on its ordinary frames; lid RMSE '
+                     'x / y / z (mm)',
                      f'{_num(fo.get("detection_rate"), "{:.1%}")} of '
                      f'{fo.get("faulted_frames", "?")}; '
                      f'{_num(fo.get("false_alarm_rate"), "{:.2%}")}; '
-                     + ' / '.join(_num(fr.get(a)) for a in 'xyz'), 'flagged'])
+                     + ' / '.join(_num(fr.get(a)) for a in 'xyz'), 'flagged; <= 1 %'])
     lines = ['## Beyond the paper', '',
              'The shape head, its calibrated intervals and the out-of-distribution guard on the '
              'same test run, and the guard on a lateral run of each simulator fault '

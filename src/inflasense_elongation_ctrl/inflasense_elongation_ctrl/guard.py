@@ -187,6 +187,8 @@ class GuardedLoop:
     def __init__(self, ctrl: ElongationController, guard: FeedbackGuard | None) -> None:
         self.ctrl = ctrl
         self.guard = guard
+        #: image time of the newest frame with an estimate, trusted or not
+        self.t_frame: float | None = None
 
     @property
     def state(self) -> GuardState:
@@ -201,6 +203,8 @@ class GuardedLoop:
             return self.ctrl.feedback(t_s, frame.z_m), None
         trusted, why = judge(frame, self.guard.p.max_z_std_m)
         fed = trusted and self.ctrl.feedback(t_s, frame.z_m)
+        if math.isfinite(frame.z_m):
+            self.t_frame = t_s if self.t_frame is None else max(self.t_frame, t_s)
         if not math.isfinite(frame.z_m) or self.ctrl.z_setpoint is None:
             return fed, None     # no estimate (it ages into staleness), or no loop yet
         change = self.guard.observe(t_s, trusted, why)
@@ -212,6 +216,12 @@ class GuardedLoop:
         """The control step at ``t_s``: (gauge pressure setpoint Pa or None, the change)."""
         change = None if self.guard is None else self.guard.update(t_s)
         if self.state is GuardState.HOLDING:
+            p = self.ctrl.p
+            if p.stale_action == 'vent' and (self.t_frame is None or t_s - self.t_frame
+                                            > p.feedback_timeout_s + p.vent_after_s):
+                # no frames at all (the estimator stopped): the stale feedback's vent, as
+                # without the guard, not the longer wait of a hold on flagged frames
+                return self.ctrl.vent(t_s), change
             return self.ctrl.hold(t_s), change
         if self.state is GuardState.VENTED:
             return self.ctrl.vent(t_s), change

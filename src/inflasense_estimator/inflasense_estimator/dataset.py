@@ -64,7 +64,13 @@ def read_shape(path: str | Path) -> tuple[np.ndarray, np.ndarray] | None:
     if v.ndim != 2 or v.shape[1] == 0 or v.shape[1] % 7:
         raise DatasetError(f'{path}: {SHAPE_TOPIC} messages of varying or empty size')
     per = v.reshape(v.shape[0], -1, 7)
-    rv = quat_to_rotvec_deg(per[:, :, 3:].reshape(-1, 4)).reshape(per.shape[0], -1, 3)
+    q = per[:, :, 3:].reshape(-1, 4)
+    # an occluded layer (a NaN pose) stays NaN: interpolate_truth leaves its stamps out
+    ok = np.isfinite(q).all(axis=1) & (np.linalg.norm(np.nan_to_num(q), axis=1) > 0)
+    rv = np.full((q.shape[0], 3), np.nan)
+    if ok.any():
+        rv[ok] = quat_to_rotvec_deg(q[ok])
+    rv = rv.reshape(per.shape[0], -1, 3)
     return t, np.concatenate([per[:, :, :3] * 1000.0, rv], axis=2).reshape(per.shape[0], -1)
 
 
@@ -152,7 +158,8 @@ class Dataset:
     dropped: int = 0                      # no ground truth within 10 ms
     rejected: int = 0                     # images the features refused
     per_bag: list[dict] = field(default_factory=list)
-    #: (n, 6 L) every layer's x, y, z (mm) and rotation vector (deg), when all bags have them
+    #: (n, 6 L) every layer's x, y, z (mm) and rotation vector (deg), when all bags have them;
+    #: NaN rows where a layer had no ground truth (the SVRs still take those images)
     shape: np.ndarray | None = None
 
     @property
@@ -235,8 +242,7 @@ def load_dataset(paths: Iterable[str | Path], sizes: Sequence[int] = (3,), worke
         if layers is None:
             with_shape = False
         else:
-            lay, ok_lay = interpolate_truth(layers[0], layers[1], t_arr)
-            ok &= ok_lay
+            lay, _ok_lay = interpolate_truth(layers[0], layers[1], t_arr)
             shapes.append(lay)
         n_img = int(t_arr.size) + bad
         ds.images += n_img

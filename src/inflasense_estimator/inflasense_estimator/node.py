@@ -92,6 +92,8 @@ class EstimatorNode(Node):
         self.last_flagged = False
         if self.shape is not None:
             self._n_layers = (self.shape.n_outputs - 3) // 6
+            # the first frame must not pay for scipy's import (a few hundred ms)
+            rotvec_deg_to_quat(np.zeros((1, 3)))
             self._pose_pub = self.create_publisher(PoseWithCovarianceStamped, '/estimate/pose',
                                                    qos('/estimate/pose'))
             self._shape_pub = self.create_publisher(PoseArray, '/estimate/shape',

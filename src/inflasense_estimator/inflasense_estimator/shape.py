@@ -20,9 +20,12 @@ Three parts of a model file besides the paper's SVRs (:mod:`inflasense_estimator
   kept. The published standard deviation is ``q s(x) / 1.645``, the sigma of a normal whose
   central 90 % interval is that one.
 - :class:`Guard`: the image's distance from the training data, the mean Euclidean distance of
-  its standardized features to their ``k`` nearest neighbours in a reference subset of the
-  training features. Its threshold is learned the same out-of-fold way: a high quantile of the
-  held-out blocks' scores against the other blocks' references, times a margin.
+  its whitened features (the standardized features rotated onto the training data's principal
+  axes and scaled to unit variance along each, so that a change along a direction the
+  training data hardly vary in counts as much as one along the widest) to their ``k`` nearest
+  neighbours in a reference subset of the training features. Its threshold is learned the
+  same out-of-fold way: a high quantile of the held-out blocks' scores against the other
+  blocks' references, times a margin.
 """
 from __future__ import annotations
 
@@ -230,7 +233,8 @@ def calibrate(head: ShapeHead, oof_error: np.ndarray, oof_score: np.ndarray,
     Returns:
         what was used: the quantiles from each source (for the report and the model file).
     """
-    head.score_ref = float(np.quantile(oof_score, SCALE_QUANTILE))
+    # a floor for degenerate data (every held-out image on a training one)
+    head.score_ref = max(float(np.quantile(oof_score, SCALE_QUANTILE)), 1e-9)
     q_oof = conformal_factor(np.abs(oof_error) / head.scale(oof_score)[:, None])
     q = q_oof
     info: dict[str, Any] = {'method': 'split conformal, 90 %', 'q90_oof': q_oof.tolist(),
@@ -286,31 +290,50 @@ def head_from_arrays(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any],
 
 @dataclass
 class Guard:
-    """Distance of standardized features from the training data; above ``threshold``: flagged."""
+    """Distance of standardized features from the training data; above ``threshold``: flagged.
 
-    reference: np.ndarray   # (n_ref, n_features) standardized training rows
+    ``center`` and ``whiten`` map standardized rows into the whitened space of the training
+    data (``(Z - center) @ whiten``), where ``reference`` lives.
+    """
+
+    reference: np.ndarray   # (n_ref, n_features) whitened training rows
     k: int
     threshold: float
+    center: np.ndarray      # (n_features,)
+    whiten: np.ndarray      # (n_features, n_features)
 
     def __post_init__(self) -> None:
         self.reference_sq = np.einsum('ij,ij->i', self.reference, self.reference)
 
+    def transform(self, Z: np.ndarray) -> np.ndarray:
+        return (np.atleast_2d(Z) - self.center) @ self.whiten
+
     def score(self, Z: np.ndarray) -> np.ndarray:
-        """(n,) mean distance to the k nearest reference rows."""
-        Z = np.atleast_2d(Z)
-        d2 = (self.reference_sq[None, :] - 2.0 * (Z @ self.reference.T)
-              + np.einsum('ij,ij->i', Z, Z)[:, None])
+        """(n,) mean distance to the k nearest reference rows, in the whitened space."""
+        W = self.transform(Z)
+        d2 = (self.reference_sq[None, :] - 2.0 * (W @ self.reference.T)
+              + np.einsum('ij,ij->i', W, W)[:, None])
         np.maximum(d2, 0.0, out=d2)
         k = min(self.k, d2.shape[1])
         near = np.partition(d2, k - 1, axis=1)[:, :k]
         return np.sqrt(near).mean(axis=1)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {'guard_reference': self.reference}
+        return {'guard_reference': self.reference, 'guard_center': self.center,
+                'guard_whiten': self.whiten}
 
     def meta(self) -> dict[str, Any]:
         return {'k': self.k, 'threshold': self.threshold,
                 'reference': int(self.reference.shape[0])}
+
+
+def whitening(Z: np.ndarray, floor: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """(center, matrix) whitening the rows Z along their principal axes; an axis's variance
+    is floored at ``floor`` times the largest (directions of no variation are not blown up)."""
+    center = Z.mean(axis=0)
+    _u, sv, vt = np.linalg.svd(Z - center, full_matrices=False)
+    var = sv ** 2 / max(Z.shape[0] - 1, 1)
+    return center, vt.T / np.sqrt(var + floor * max(var[0], 1e-12))
 
 
 #: the guard's threshold: this quantile of the out-of-fold scores of the training run ...
@@ -329,13 +352,16 @@ def fit_guard(Z: np.ndarray, *, k: int = 5, reference: int = 3000, folds: int = 
     ref_idx = np.sort(rng.choice(n, size=min(reference, n), replace=False))
     in_ref = np.zeros(n, bool)
     in_ref[ref_idx] = True
+    center, whiten = whitening(Z)
+    Wz = (Z - center) @ whiten
+    eye, zero = np.eye(Z.shape[1]), np.zeros(Z.shape[1])
     oof = np.empty(n)
     for b in blocks(n, folds):
         mask = in_ref.copy()
         mask[b] = False
-        oof[b] = Guard(Z[mask], k, math.inf).score(Z[b])
-    threshold = float(np.quantile(oof, quantile) * margin)
-    return Guard(Z[ref_idx], k, threshold), oof
+        oof[b] = Guard(Wz[mask], k, math.inf, zero, eye).score(Wz[b])
+    threshold = max(float(np.quantile(oof, quantile) * margin), 1e-9)
+    return Guard(Wz[ref_idx], k, threshold, center, whiten), oof
 
 
 def guard_from_arrays(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any],
@@ -343,11 +369,17 @@ def guard_from_arrays(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any],
     ref = arrays.get('guard_reference')
     if ref is None or ref.ndim != 2 or ref.shape[1] != n_features or ref.shape[0] == 0:
         raise fail('guard: array guard_reference missing or of the wrong shape')
-    ref = ref.astype(np.float64)
+    center, whiten = arrays.get('guard_center'), arrays.get('guard_whiten')
+    if center is None or center.shape != (n_features,) or whiten is None \
+            or whiten.shape != (n_features, n_features):
+        raise fail('guard: arrays guard_center and guard_whiten missing or of the wrong shape')
+    ref, center, whiten = (a.astype(np.float64) for a in (ref, center, whiten))
+    if not (np.isfinite(center).all() and np.isfinite(whiten).all()):
+        raise fail('guard: non-finite whitening')
     try:
         k, thr = int(meta['k']), float(meta['threshold'])
     except (KeyError, TypeError, ValueError):
         raise fail('guard: k and threshold expected') from None
     if not np.isfinite(ref).all() or k < 1 or not (thr > 0 and math.isfinite(thr)):
         raise fail(f'guard: bad values (k {k}, threshold {thr})')
-    return Guard(ref, k, thr)
+    return Guard(ref, k, thr, center, whiten)

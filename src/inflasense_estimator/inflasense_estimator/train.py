@@ -256,6 +256,9 @@ def train(bags: Sequence[str | Path], out: str | Path, *, S: int = 3, do_search:
     out = Path(out)
     if out.exists():
         raise FileExistsError(f'{out} exists already, not overwriting')
+    if calibration and not shape:
+        raise DatasetError('calibration bags are for the shape head, which --no-shape leaves '
+                           'out')
     say = log or (lambda _m: None)
     grid_sizes = tuple(sorted(set(sizes))) if do_search else (int(S),)
     t0 = time.perf_counter()
@@ -290,9 +293,13 @@ def train(bags: Sequence[str | Path], out: str | Path, *, S: int = 3, do_search:
                                cache_dir=cache_dir)
             if cal.shape is None:
                 raise DatasetError(f'{bag}: a calibration bag needs /mocap/shape')
-            held.append((cal.features[S], np.hstack([cal.y_mm, cal.shape])))
-        model, cv = fit_shape(model, data.features[S], np.hstack([data.y_mm, data.shape]),
-                              progress=progress, calibration=held)
+            Yc = np.hstack([cal.y_mm, cal.shape])
+            keep = np.isfinite(Yc).all(axis=1)
+            held.append((cal.features[S][keep], Yc[keep]))
+        Y = np.hstack([data.y_mm, data.shape])
+        keep = np.isfinite(Y).all(axis=1)      # images with every layer's ground truth
+        model, cv = fit_shape(model, data.features[S][keep], Y[keep], progress=progress,
+                              calibration=held)
         shape_s = time.perf_counter() - t1
         model.meta['shape_cv'] = cv
     model.save(out)

@@ -50,8 +50,6 @@ def trained():
 def test_rotation_vectors_round_trip_and_tilt_ignores_the_turn():
     rv = np.array([[3.0, -2.0, 10.0], [0.0, 0.0, 0.0], [-5.0, 1.0, -30.0]])
     assert np.allclose(quat_to_rotvec_deg(rotvec_deg_to_quat(rv)), rv, atol=1e-9)
-    turned = rv.copy()
-    turned[:, 2] = 0.0
     # a turn about the layer's own axis is no tilt; a tilt of 3 deg about x is 3 deg
     assert np.allclose(tilt_error_deg(np.zeros((1, 3)), [[0.0, 0.0, 25.0]]), 0.0, atol=1e-9)
     assert np.allclose(tilt_error_deg(np.zeros((1, 3)), [[3.0, 0.0, 0.0]]), 3.0, atol=1e-9)
@@ -144,6 +142,19 @@ def test_guard_threshold_is_learned_out_of_fold():
     assert guard.reference.shape == (800, 8)
 
 
+def test_the_guard_weighs_a_narrow_direction_as_much_as_a_wide_one():
+    rng = np.random.default_rng(6)
+    # the training rows spread 10 along one axis and 0.1 along the other (rotated by 30 deg)
+    a = np.radians(30)
+    rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    Z = (rng.normal(size=(3000, 2)) * [10.0, 0.1]) @ rot.T
+    guard, _ = fit_guard(Z, reference=1500)
+    wide, narrow = rot @ [1.0, 0.0], rot @ [0.0, 1.0]
+    # 1.5 off the data along the narrow axis is far (15 sigma); along the wide one it is not
+    assert guard.score(narrow * 1.5)[0] > guard.threshold
+    assert guard.score(wide * 1.5)[0] < guard.threshold
+
+
 def test_version_2_file_round_trip(trained, tmp_path):
     X, _, model, _ = trained
     path = model.save(tmp_path / 'm.npz')
@@ -192,6 +203,7 @@ def test_a_version_1_file_is_read_as_the_svrs_alone(trained, tmp_path):
     (lambda a, m: m['guard'].update(threshold=float('nan')), 'guard: bad values'),
     (lambda a, m: a.__setitem__('guard_reference', a['guard_reference'][:, :3]),
      'guard_reference'),
+    (lambda a, m: a.pop('guard_whiten'), 'guard_whiten'),
     (lambda a, m: m['shape'].update(outputs='x'), 'outputs'),
 ])
 def test_damaged_version_2_files_are_refused(trained, tmp_path, change, words):
