@@ -146,12 +146,11 @@ class EstimateStream:
     position of a fixed elongation; ``bad`` switches on the flag and a 15 mm shortfall."""
 
     def __init__(self, probe, z_m: float) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+        from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PointStamped, PoseWithCovarianceStamped
 
         from inflasense_common.contract import qos
-        self._types = DiagnosticArray, DiagnosticStatus, KeyValue, PointStamped, \
-            PoseWithCovarianceStamped
+        self._types = PointStamped, PoseWithCovarianceStamped
         node = probe.node
         self._node = node
         self._pos = node.create_publisher(PointStamped, '/estimate/position',
@@ -173,7 +172,8 @@ class EstimateStream:
         self.t_bad = time.monotonic() if bad else None
 
     def _tick(self) -> None:
-        array_t, status_t, kv_t, point_t, pose_t = self._types
+        from inflasense_common.messages import quality_array
+        point_t, pose_t = self._types
         stamp = self._node.get_clock().now().to_msg()
         sp = point_t()
         sp.header.stamp = stamp
@@ -188,10 +188,7 @@ class EstimateStream:
         cov = [0.0] * 36
         cov[14] = 0.001 ** 2
         pose.pose.covariance = cov
-        quality = array_t(status=[status_t(
-            level=bytes([int(self.bad)]), name='estimator_node: image quality',
-            values=[kv_t(key='flagged', value='true' if self.bad else 'false')])])
-        quality.header = pos.header
+        quality = quality_array(pos.header, 7.5 if self.bad else 0.8, 3.0, self.bad)
         # the position first: the controller must wait for the other two
         self._pos.publish(pos)
         self._pose.publish(pose)

@@ -16,17 +16,17 @@ import math
 import sys
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamped
 from rclpy.node import Node
 
 from inflasense_common.contract import qos
 from inflasense_common.lockstep import SIM_EPOCH_NS, LockstepReporter
+from inflasense_common.messages import quality_array
 from inflasense_common.node_main import run_node
 from inflasense_common.stamps import to_ns
 
 FRAME_NS = 20_000_000
-QUALITY_STATUS = 'estimator_node: image quality'
 
 
 class EstimateSource(Node):
@@ -75,13 +75,7 @@ class EstimateSource(Node):
             cov[i * 7] = std ** 2 if i < 3 else 1e-4
         pose.pose.covariance = cov
         score = 7.5 if flagged else 0.8
-        status = DiagnosticStatus(
-            level=bytes([1 if flagged else 0]), name=QUALITY_STATUS,
-            message='out of distribution' if flagged else 'ok', values=[
-                KeyValue(key='score', value=f'{score:.3f}'),
-                KeyValue(key='threshold', value='3.000'),
-                KeyValue(key='flagged', value='true' if flagged else 'false')])
-        quality = DiagnosticArray(header=msg.header, status=[status])
+        quality = quality_array(msg.header, score, 3.0, flagged)
         self._pos.publish(pos)
         self._pose.publish(pose)
         self._quality.publish(quality)

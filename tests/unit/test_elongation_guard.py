@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from inflasense_common.errors import ConfigError
+from inflasense_common.messages import QUALITY_STATUS
 from inflasense_elongation_ctrl.controller import VENT_PA, ElongationController, ElongationParams
 from inflasense_elongation_ctrl.guard import (
-    QUALITY_STATUS,
     FeedbackGuard,
     Frame,
     FrameJoin,

@@ -10,6 +10,7 @@ chain is matched and no frame is lost to discovery.
 """
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 import threading
@@ -24,6 +25,7 @@ import numpy as np
 from inflasense_bag.bagio import BagReader, MissingTopicError, deserialize, serialize
 from inflasense_common.contract import qos
 from inflasense_common.errors import InflasenseError
+from inflasense_common.messages import read_quality
 from inflasense_common.process import pdeathsig_preexec
 from inflasense_common.ros_env import ros_env
 from inflasense_common.stamps import cdr_header_stamp_ns, fill_stamp, to_ns
@@ -67,16 +69,17 @@ def shape_row(msg: Any) -> tuple[float, ...]:
 
 def quality_row(msg: Any) -> tuple[float, float, float]:
     """/estimate/quality as (score, threshold, flagged 0/1) (NaN where a value is missing)."""
-    vals = {kv.key: kv.value for st in msg.status[:1] for kv in st.values}
+    got = read_quality(msg)
+    if got is None:
+        return (math.nan, math.nan, math.nan)
+    flagged, score, threshold = got
 
-    def num(key: str) -> float:
+    def num(text: str) -> float:
         try:
-            return float(vals[key])
-        except (KeyError, ValueError):
-            return float('nan')
-    flagged = vals.get('flagged')
-    return (num('score'), num('threshold'),
-            float('nan') if flagged is None else float(flagged == 'true'))
+            return float(text)
+        except ValueError:
+            return math.nan
+    return num(score), num(threshold), float(flagged)
 
 
 #: the estimator's further topics, their types and how a message becomes a row

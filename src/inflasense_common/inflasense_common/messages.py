@@ -1,13 +1,16 @@
 """Builders of the contract's standard messages from plain values (SI units, ns stamps).
 
 Shared by the nodes that publish the same message type (mocap_node's and sim_node's poses), so
-each message is filled in one place.
+each message is filled in one place; the image quality of /estimate/quality is built and read
+here too, so its publisher (estimator_node) and its readers (elongation_ctrl_node, the replay)
+agree on one layout.
 """
 from __future__ import annotations
 
 from collections.abc import Sequence
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 
 from .stamps import fill_stamp
@@ -23,3 +26,35 @@ def pose_stamped(t_ns: int, frame_id: str, position: Sequence[float],
     p.x, p.y, p.z = (float(v) for v in position)
     q.x, q.y, q.z, q.w = (float(v) for v in orientation)
     return msg
+
+
+#: the DiagnosticStatus of /estimate/quality (an estimator in a namespace prefixes it)
+QUALITY_STATUS = 'estimator_node: image quality'
+
+
+def quality_array(header: Any, score: float, threshold: float, flagged: bool) -> Any:
+    """/estimate/quality of one image: a DiagnosticArray with ``header`` (the image's) and one
+    status, OK or WARN when ``flagged``, with the values ``score``, ``threshold``, ``flagged``."""
+    st = DiagnosticStatus(level=DiagnosticStatus.WARN if flagged else DiagnosticStatus.OK,
+                          name=QUALITY_STATUS,
+                          message='out of distribution' if flagged else 'in distribution')
+    st.values = [KeyValue(key='score', value=f'{score:.6g}'),
+                 KeyValue(key='threshold', value=f'{threshold:.6g}'),
+                 KeyValue(key='flagged', value='true' if flagged else 'false')]
+    out = DiagnosticArray()
+    out.header = header
+    out.status = [st]
+    return out
+
+
+def read_quality(msg: Any) -> tuple[bool, str, str] | None:
+    """(flagged, score text, threshold text) of a /estimate/quality DiagnosticArray ('' for a
+    value it lacks; flagged when WARN or worse or ``flagged: true``), None without the status."""
+    for st in msg.status:
+        if st.name == QUALITY_STATUS or st.name.endswith('/' + QUALITY_STATUS):
+            values = {kv.key: kv.value for kv in st.values}
+            level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
+            flagged = (level >= DiagnosticStatus.WARN[0]
+                       or values.get('flagged', '').lower() == 'true')
+            return flagged, values.get('score', ''), values.get('threshold', '')
+    return None

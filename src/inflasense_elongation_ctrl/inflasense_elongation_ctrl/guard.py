@@ -34,9 +34,6 @@ from inflasense_common.errors import ConfigError
 
 from .controller import ElongationController
 
-#: the DiagnosticStatus of /estimate/quality the guard reads
-QUALITY_STATUS = 'estimator_node: image quality'
-
 
 class GuardState(enum.Enum):
     """What the loop does with its feedback."""

@@ -43,13 +43,13 @@ from inflasense_common.lockstep import (
     StepClock,
     on_sim_time,
 )
+from inflasense_common.messages import read_quality
 from inflasense_common.node_main import run_node
 from inflasense_common.params import check, declare_config
 from inflasense_common.stamps import fill_stamp, to_ns
 
 from .controller import ElongationController, ElongationParams
 from .guard import (
-    QUALITY_STATUS,
     Change,
     FeedbackGuard,
     Frame,
@@ -191,13 +191,8 @@ def feedback_z(kind: str, msg: Any, cfg: ElongationConfig) -> float:
 def quality_of(msg: Any) -> Quality | None:
     """The image quality in a /estimate/quality DiagnosticArray (None: no such status; an
     estimator in a namespace prefixes its name)."""
-    for st in msg.status:
-        if st.name == QUALITY_STATUS or st.name.endswith('/' + QUALITY_STATUS):
-            values = {kv.key: kv.value for kv in st.values}
-            level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
-            flagged = level >= WARN or values.get('flagged', '').lower() == 'true'
-            return Quality(flagged, values.get('score', ''), values.get('threshold', ''))
-    return None
+    got = read_quality(msg)
+    return None if got is None else Quality(*got)
 
 
 class ElongationNode(Node):

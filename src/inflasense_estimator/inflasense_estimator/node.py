@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import (
     Point,
     PointStamped,
@@ -37,6 +37,7 @@ from inflasense_common.diagnostics import Diagnostics, RateCounter, stream_statu
 from inflasense_common.errors import InflasenseError
 from inflasense_common.images import image_to_array
 from inflasense_common.lockstep import LockstepReporter
+from inflasense_common.messages import quality_array
 from inflasense_common.node_main import run_node
 from inflasense_common.params import check, declare_config
 from inflasense_common.stamps import to_ns
@@ -44,8 +45,6 @@ from inflasense_features.features import blocks_to_features
 
 from .model import PositionModel
 from .shape import layer_slice, rotvec_deg_to_quat
-
-QUALITY_NAME = 'estimator_node: image quality'
 
 #: sim time: how far the plant may run ahead of the last message handled (s, 5 frames at 50 Hz)
 LOCKSTEP_LEAD_S = 0.1
@@ -185,15 +184,7 @@ class EstimatorNode(Node):
         self.last_score = score
         self.last_flagged = flagged
         self.flagged += flagged
-        st = DiagnosticStatus(level=DiagnosticStatus.WARN if flagged else DiagnosticStatus.OK,
-                              name=QUALITY_NAME,
-                              message='out of distribution' if flagged else 'in distribution')
-        st.values = [KeyValue(key='score', value=f'{score:.6g}'),
-                     KeyValue(key='threshold', value=f'{self.threshold:.6g}'),
-                     KeyValue(key='flagged', value='true' if flagged else 'false')]
-        out = DiagnosticArray()
-        out.header = header
-        out.status = [st]
+        out = quality_array(header, score, self.threshold, flagged)
         self._quality_pub.publish(out)
 
     def _status(self) -> tuple[int, str, dict[str, Any]]:
