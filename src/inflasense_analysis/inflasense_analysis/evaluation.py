@@ -20,6 +20,7 @@ from inflasense_estimator.dataset import (
     interpolate_truth,
     read_truth,
 )
+from inflasense_estimator.shape import quat_to_rotvec_deg, tilt_error_deg
 
 TOF_TOPIC = '/tof/range'
 ESTIMATE_TOPIC = '/estimate/position'
@@ -342,25 +343,6 @@ def _rows(extra: dict[int, np.ndarray], stamps_ns: np.ndarray, width: int) -> np
     return out
 
 
-def _rotvec_deg(quats: np.ndarray) -> np.ndarray:
-    """(n, 4) quaternions (NaN rows allowed) -> (n, 3) rotation vectors in deg."""
-    from inflasense_estimator.shape import quat_to_rotvec_deg
-    out = np.full((quats.shape[0], 3), np.nan)
-    ok = np.isfinite(quats).all(axis=1) & (np.linalg.norm(np.nan_to_num(quats), axis=1) > 0)
-    if ok.any():
-        out[ok] = quat_to_rotvec_deg(quats[ok])
-    return out
-
-
-def _tilt_deg(est: np.ndarray, true: np.ndarray) -> np.ndarray:
-    from inflasense_estimator.shape import tilt_error_deg
-    out = np.full(est.shape[0], np.nan)
-    ok = np.isfinite(est).all(axis=1) & np.isfinite(true).all(axis=1)
-    if ok.any():
-        out[ok] = tilt_error_deg(est[ok], true[ok])
-    return out
-
-
 @dataclass
 class ShapeEval:
     """The shape head's and the guard's outputs matched to ground truth at the image stamps.
@@ -397,14 +379,14 @@ class ShapeEval:
                             for i in range(n_layers)],
                 'rmse_axis_mm': [{a: rmse(d[:, i, j]) for j, a in enumerate('xyz')}
                                  for i in range(n_layers)],
-                'tilt_rmse_deg': [rmse(_tilt_deg(self.shape_est[have_shape, i, 3:],
+                'tilt_rmse_deg': [rmse(tilt_error_deg(self.shape_est[have_shape, i, 3:],
                                                  self.shape_true[have_shape, i, 3:]))
                                   for i in range(n_layers)]}
         have_pose = np.isfinite(self.pose_est).all(axis=1) & np.isfinite(self.poi_true).all(1)
         if have_pose.any():
             err = self.pose_est[have_pose] - self.poi_true[have_pose]
             std = self.pose_std[have_pose]
-            tilt = _tilt_deg(self.pose_rv[have_pose], self.lid_true_rv[have_pose])
+            tilt = tilt_error_deg(self.pose_rv[have_pose], self.lid_true_rv[have_pose])
             out['pose'] = {'frames': int(have_pose.sum()),
                            'rmse_mm': {a: rmse(err[:, i]) for i, a in enumerate('xyz')},
                            'tilt_rmse_deg': rmse(tilt)}
@@ -467,7 +449,8 @@ def shape_eval(path: str | Path, stamps_ns: np.ndarray, extra: dict[str, dict[in
     if n_layers and 'shape' in extra:
         raw = _rows(extra['shape'], stamps_ns, 7 * n_layers).reshape(n, n_layers, 7)
         shape_est[:, :, :3] = raw[:, :, :3] * 1000.0
-        shape_est[:, :, 3:] = _rotvec_deg(raw[:, :, 3:].reshape(-1, 4)).reshape(n, n_layers, 3)
+        rv = quat_to_rotvec_deg(raw[:, :, 3:].reshape(-1, 4))
+        shape_est[:, :, 3:] = rv.reshape(n, n_layers, 3)
     pose = _rows(extra.get('pose', {}), stamps_ns, 13)
     t_truth, p_truth = read_truth(path)
     poi_true = interpolate_truth(t_truth, p_truth, stamps_ns)[0] * 1000.0
@@ -477,7 +460,7 @@ def shape_eval(path: str | Path, stamps_ns: np.ndarray, extra: dict[str, dict[in
         q = read_series(path, {TRUTH_TOPIC: lambda m: (
             m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
             m.pose.orientation.w)})[TRUTH_TOPIC]
-        lid_true_rv = interpolate_truth(q.t_ns, _rotvec_deg(q.values), stamps_ns)[0]
+        lid_true_rv = interpolate_truth(q.t_ns, quat_to_rotvec_deg(q.values), stamps_ns)[0]
     quality = _rows(extra.get('quality', {}), stamps_ns, 3)
     fault, at = fault_of(path)
     faulted = np.zeros(n, bool)
@@ -496,5 +479,5 @@ def shape_eval(path: str | Path, stamps_ns: np.ndarray, extra: dict[str, dict[in
             faulted &= out
     return ShapeEval(stamps_ns, shape_est, shape_true, pose[:, :3] * 1000.0,
                      np.sqrt(np.clip(pose[:, 7:10], 0.0, None)) * 1000.0,
-                     _rotvec_deg(pose[:, 3:7]), poi_true, lid_true_rv, quality, faulted,
+                     quat_to_rotvec_deg(pose[:, 3:7]), poi_true, lid_true_rv, quality, faulted,
                      fault, at)

@@ -22,8 +22,14 @@ from typing import Any
 
 import numpy as np
 
-from inflasense_bag.bagio import BagReader, MissingTopicError, deserialize, serialize
-from inflasense_common.contract import qos
+from inflasense_bag.bagio import (
+    BagReader,
+    MissingTopicError,
+    deserialize,
+    message_class,
+    serialize,
+)
+from inflasense_common.contract import TOPICS, qos
 from inflasense_common.errors import InflasenseError
 from inflasense_common.messages import read_quality
 from inflasense_common.process import pdeathsig_preexec
@@ -82,11 +88,11 @@ def quality_row(msg: Any) -> tuple[float, float, float]:
     return num(score), num(threshold), float(flagged)
 
 
-#: the estimator's further topics, their types and how a message becomes a row
+#: the estimator's further topics (types from the contract) and how a message becomes a row
 EXTRA_TOPICS = {
-    'pose': ('/estimate/pose', 'PoseWithCovarianceStamped', pose_row),
-    'shape': ('/estimate/shape', 'PoseArray', shape_row),
-    'quality': ('/estimate/quality', 'DiagnosticArray', quality_row),
+    'pose': ('/estimate/pose', pose_row),
+    'shape': ('/estimate/shape', shape_row),
+    'quality': ('/estimate/quality', quality_row),
 }
 
 
@@ -185,16 +191,12 @@ def replay(bag_path: str | Path, model_path: str | Path, S: int, *, rate: float 
     node.create_subscription(PointStamped, '/estimate/position', on_estimate,
                              qos('/estimate/position'))
     extra: dict[str, dict[int, np.ndarray]] = {k: {} for k in EXTRA_TOPICS}
-    import diagnostic_msgs.msg
-    import geometry_msgs.msg
-    for key, (topic, type_name, to_row) in EXTRA_TOPICS.items():
-        mod = diagnostic_msgs.msg if type_name == 'DiagnosticArray' else geometry_msgs.msg
-
+    for key, (topic, to_row) in EXTRA_TOPICS.items():
         def on_extra(msg: Any, key: str = key, to_row: Any = to_row) -> None:
             row = np.asarray(to_row(msg), dtype=np.float64)
             with lock:
                 extra[key].setdefault(to_ns(msg.header.stamp), row)
-        node.create_subscription(getattr(mod, type_name), topic, on_extra, qos(topic))
+        node.create_subscription(message_class(TOPICS[topic].type), topic, on_extra, qos(topic))
     stop = threading.Event()
 
     def spin() -> None:

@@ -64,13 +64,8 @@ def read_shape(path: str | Path) -> tuple[np.ndarray, np.ndarray] | None:
     if v.ndim != 2 or v.shape[1] == 0 or v.shape[1] % 7:
         raise DatasetError(f'{path}: {SHAPE_TOPIC} messages of varying or empty size')
     per = v.reshape(v.shape[0], -1, 7)
-    q = per[:, :, 3:].reshape(-1, 4)
     # an occluded layer (a NaN pose) stays NaN: interpolate_truth leaves its stamps out
-    ok = np.isfinite(q).all(axis=1) & (np.linalg.norm(np.nan_to_num(q), axis=1) > 0)
-    rv = np.full((q.shape[0], 3), np.nan)
-    if ok.any():
-        rv[ok] = quat_to_rotvec_deg(q[ok])
-    rv = rv.reshape(per.shape[0], -1, 3)
+    rv = quat_to_rotvec_deg(per[:, :, 3:].reshape(-1, 4)).reshape(per.shape[0], -1, 3)
     return t, np.concatenate([per[:, :, :3] * 1000.0, rv], axis=2).reshape(per.shape[0], -1)
 
 

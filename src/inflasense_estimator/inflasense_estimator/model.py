@@ -168,13 +168,17 @@ class PositionModel:
             (n, len(axes)) or (len(axes),) float64, columns in x, y, z order.
         """
         one = np.ndim(X) == 1
-        Z = self.standardize(X)
+        out = self.predict_standardized_mm(self.standardize(X))
+        return out[0] if one else out
+
+    def predict_standardized_mm(self, Z: np.ndarray) -> np.ndarray:
+        """Positions (mm), (n, len(axes)), of rows already :meth:`standardize`-d (2-D)."""
         d2 = self._sv_sq[None, :] - 2.0 * (Z @ self._sv.T) + np.einsum('ij,ij->i', Z, Z)[:, None]
         np.maximum(d2, 0.0, out=d2)
         out = np.empty((Z.shape[0], len(self._slices)))
         for k, (sl, gamma, dual, b) in enumerate(self._slices):
             out[:, k] = np.exp(-gamma * d2[:, sl]) @ dual + b
-        return out[0] if one else out
+        return out
 
     # -- files --------------------------------------------------------------------------------
 

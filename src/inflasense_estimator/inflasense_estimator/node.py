@@ -137,7 +137,8 @@ class EstimatorNode(Node):
         if not np.isfinite(vec).all():
             self._reject('non-finite feature values')
             return
-        r_mm = self.model.predict_mm(vec)
+        Z = self.model.standardize(vec)
+        r_mm = self.model.predict_standardized_mm(Z)[0]
         out = PointStamped()
         out.header = msg.header
         out.point.x, out.point.y, out.point.z = (
@@ -145,7 +146,6 @@ class EstimatorNode(Node):
             for a in 'xyz')
         self._pub.publish(out)
         if self.shape is not None or self.guard is not None:
-            Z = self.model.standardize(vec)
             score = None if self.guard is None else float(self.guard.score(Z)[0])
             if self.shape is not None:
                 y, sd = self.shape.predict(Z, score)

@@ -63,9 +63,15 @@ def layer_slice(i: int) -> slice:
 # -- orientations as rotation vectors ----------------------------------------------------------
 
 def quat_to_rotvec_deg(q: np.ndarray) -> np.ndarray:
-    """(n, 4) quaternions (x, y, z, w) -> (n, 3) rotation vectors (deg)."""
+    """(n, 4) quaternions (x, y, z, w) -> (n, 3) rotation vectors (deg); a row that is not a
+    rotation (NaN, as an occluded Vicon subject's, or all zero) gives NaN."""
     from scipy.spatial.transform import Rotation
-    return np.degrees(Rotation.from_quat(np.atleast_2d(q)).as_rotvec())
+    q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+    ok = np.isfinite(q).all(axis=1) & (np.linalg.norm(np.nan_to_num(q), axis=1) > 0)
+    out = np.full((q.shape[0], 3), np.nan)
+    if ok.any():
+        out[ok] = np.degrees(Rotation.from_quat(q[ok]).as_rotvec())
+    return out
 
 
 def rotvec_deg_to_quat(r: np.ndarray) -> np.ndarray:
@@ -75,16 +81,21 @@ def rotvec_deg_to_quat(r: np.ndarray) -> np.ndarray:
 
 
 def tilt_error_deg(r_est: np.ndarray, r_true: np.ndarray) -> np.ndarray:
-    """Angle (deg) between the layer normals (the rotated z axes) of two rotation-vector arrays.
+    """Angle (deg) between the layer normals (the rotated z axes) of two rotation-vector arrays;
+    NaN where either row has a NaN.
 
     The tilt, not the turn about the axis: a layer turned about its own normal has no tilt
     error.
     """
     from scipy.spatial.transform import Rotation
-    za = Rotation.from_rotvec(np.radians(np.atleast_2d(r_est))).apply([0.0, 0.0, 1.0])
-    zb = Rotation.from_rotvec(np.radians(np.atleast_2d(r_true))).apply([0.0, 0.0, 1.0])
-    cos = np.clip(np.einsum('ij,ij->i', za, zb), -1.0, 1.0)
-    return np.degrees(np.arccos(cos))
+    a, b = np.atleast_2d(r_est), np.atleast_2d(r_true)
+    ok = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
+    out = np.full(ok.shape[0], np.nan)
+    if ok.any():
+        za = Rotation.from_rotvec(np.radians(a[ok])).apply([0.0, 0.0, 1.0])
+        zb = Rotation.from_rotvec(np.radians(b[ok])).apply([0.0, 0.0, 1.0])
+        out[ok] = np.degrees(np.arccos(np.clip(np.einsum('ij,ij->i', za, zb), -1.0, 1.0)))
+    return out
 
 
 # -- the kernel head ---------------------------------------------------------------------------
