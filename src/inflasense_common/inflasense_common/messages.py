@@ -7,11 +7,11 @@ agree on one layout.
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped
 
 from .stamps import fill_stamp
 
@@ -22,9 +22,26 @@ def pose_stamped(t_ns: int, frame_id: str, position: Sequence[float],
     msg = PoseStamped()
     fill_stamp(msg.header.stamp, t_ns)
     msg.header.frame_id = frame_id
-    p, q = msg.pose.position, msg.pose.orientation
+    fill_pose(msg.pose, position, orientation)
+    return msg
+
+
+def fill_pose(pose: Any, position: Sequence[float], orientation: Sequence[float]) -> Any:
+    """Set a geometry_msgs/Pose from plain values (position m, orientation x, y, z, w)."""
+    p, q = pose.position, pose.orientation
     p.x, p.y, p.z = (float(v) for v in position)
     q.x, q.y, q.z, q.w = (float(v) for v in orientation)
+    return pose
+
+
+def pose_array(header: Any | None,
+               poses: Iterable[tuple[Sequence[float], Sequence[float]]]) -> Any:
+    """geometry_msgs/PoseArray of (position, orientation) pairs (/mocap/shape, /estimate/shape:
+    the layers base up, the lid last), with ``header`` (None: an empty one to fill)."""
+    msg = PoseArray()
+    if header is not None:
+        msg.header = header
+    msg.poses = [fill_pose(Pose(), p, q) for p, q in poses]
     return msg
 
 

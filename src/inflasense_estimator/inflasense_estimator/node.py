@@ -22,12 +22,9 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import (
-    Point,
     PointStamped,
-    Pose,
     PoseArray,
     PoseWithCovarianceStamped,
-    Quaternion,
 )
 from rclpy.node import Node
 from sensor_msgs.msg import Image
@@ -37,7 +34,7 @@ from inflasense_common.diagnostics import Diagnostics, RateCounter, stream_statu
 from inflasense_common.errors import InflasenseError
 from inflasense_common.images import image_to_array
 from inflasense_common.lockstep import LockstepReporter
-from inflasense_common.messages import quality_array
+from inflasense_common.messages import pose_array, quality_array
 from inflasense_common.node_main import run_node
 from inflasense_common.params import check, declare_config
 from inflasense_common.stamps import to_ns
@@ -158,14 +155,7 @@ class EstimatorNode(Node):
         n = self._n_layers
         rv = np.stack([y[layer_slice(i)][3:] for i in range(n)])
         quats = rotvec_deg_to_quat(rv)
-        arr = PoseArray()
-        arr.header = header
-        for i in range(n):
-            c = y[layer_slice(i)][:3] / 1000.0
-            q = quats[i]
-            arr.poses.append(Pose(position=Point(x=float(c[0]), y=float(c[1]), z=float(c[2])),
-                                  orientation=Quaternion(x=float(q[0]), y=float(q[1]),
-                                                         z=float(q[2]), w=float(q[3]))))
+        arr = pose_array(header, ((y[layer_slice(i)][:3] / 1000.0, quats[i]) for i in range(n)))
         self._shape_pub.publish(arr)
         pose = PoseWithCovarianceStamped()
         pose.header = header

@@ -25,7 +25,7 @@ from inflasense_common.contract import FRAME_BASE, qos
 from inflasense_common.diagnostics import ERROR, OK, WARN, Diagnostics
 from inflasense_common.driver import DriverReadLoop
 from inflasense_common.lockstep import LockstepReporter
-from inflasense_common.messages import pose_stamped
+from inflasense_common.messages import pose_array, pose_stamped
 from inflasense_common.node_main import run_node
 from inflasense_common.params import check, declare_config
 from inflasense_common.stamps import fill_stamp
@@ -99,16 +99,9 @@ def shape_msg(sample: MocapSample, frame_id: str = FRAME_BASE) -> Any | None:
     :func:`pose_msg`'s; None when the sample carries no shape."""
     if sample.shape is None:
         return None
-    from geometry_msgs.msg import Pose, PoseArray
-    msg = PoseArray()
+    msg = pose_array(None, sample.shape)
     fill_stamp(msg.header.stamp, sample.stamp_ns)
     msg.header.frame_id = frame_id
-    for position, orientation in sample.shape:
-        pose = Pose()
-        p, q = pose.position, pose.orientation
-        p.x, p.y, p.z = (float(v) for v in position)
-        q.x, q.y, q.z, q.w = (float(v) for v in orientation)
-        msg.poses.append(pose)
     return msg
 
 
