@@ -143,7 +143,9 @@ def test_without_the_guard_the_loop_chases_the_bad_estimate(procs, probe):
 
 class EstimateStream:
     """The three /estimate/* topics at 50 Hz from a timer of the probe (wall clock), the
-    position of a fixed elongation; ``bad`` switches on the flag and a 15 mm shortfall."""
+    position of a fixed elongation; ``bad`` switches on the flag and a 15 mm shortfall,
+    ``quality`` off stops the quality messages (the positions go on), ``z_sp`` is the setpoint
+    it publishes."""
 
     def __init__(self, probe, z_m: float) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
@@ -162,6 +164,8 @@ class EstimateStream:
         self._sp = node.create_publisher(PointStamped, '/elongation/setpoint',
                                          qos('/elongation/setpoint'))
         self.z_m = z_m
+        self.z_sp = Z_SP
+        self.quality = True
         self.bad = False
         self.t_bad: float | None = None
         node.create_timer(PERIOD_S, self._tick)
@@ -177,7 +181,7 @@ class EstimateStream:
         stamp = self._node.get_clock().now().to_msg()
         sp = point_t()
         sp.header.stamp = stamp
-        sp.point.z = Z_SP
+        sp.point.z = self.z_sp
         self._sp.publish(sp)
         pos = point_t()
         pos.header.stamp, pos.header.frame_id = stamp, 'inflasense_base'
@@ -192,12 +196,15 @@ class EstimateStream:
         # the position first: the controller must wait for the other two
         self._pos.publish(pos)
         self._pose.publish(pose)
-        self._quality.publish(quality)
+        if self.quality:
+            self._quality.publish(quality)
 
 
 def test_controller_input_handling_on_the_wall_clock(procs, probe):
     """No simulator: the probe publishes the estimates at 50 Hz (a fixed elongation), the
-    controller holds on the flagged frames, then vents after hold_timeout_s of wall time."""
+    controller holds on the flagged frames, then vents after hold_timeout_s of wall time; a
+    new setpoint once vented is tried open loop, and vented again; frames whose quality stops
+    coming are not trusted either."""
     import time
 
     from sensor_msgs.msg import FluidPressure
@@ -224,10 +231,20 @@ def test_controller_input_handling_on_the_wall_clock(procs, probe):
     held = [p for p in gauge_since(t_bad + 0.3) if p != 0.0]
     assert max(abs(p - p_held) for p in held) <= 0.5
     ctrl.wait_for_output('feedback guard: holding -> vented', 5)
+    # a new setpoint while vented: open loop on its feedforward, then vented again
+    src.z_sp = 0.06
+    ctrl.wait_for_output('feedback guard: vented -> holding: new setpoint while vented', 5)
+    t_new = time.monotonic()
+    wait_until(lambda: any(p > 100.0 for p in gauge_since(t_new)), 2, 'the new setpoint tried')
+    wait_until(lambda: sum('feedback guard: holding -> vented' in ln for ln in ctrl.lines) == 2,
+               HOLD_TIMEOUT_S + 2.0, 'the second vent')
     src.set_bad(False)
     ctrl.wait_for_output('feedback guard: vented -> tracking', 5)
     t_ok = time.monotonic()
     wait_until(lambda: any(p > 50.0 for p in gauge_since(t_ok)), 5, 'the loop to resume')
+    # the estimator's quality stops while its positions go on: a hold, not a chase
+    src.quality = False
+    ctrl.wait_for_output('feedback guard: tracking -> holding: no quality for this image', 5)
 
 
 # -- end to end: a simulator fault, the estimator's guard, the controller's -----------------

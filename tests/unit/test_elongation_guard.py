@@ -92,6 +92,9 @@ def test_judge_flag_std_and_missing_parts():
     # an estimator that publishes neither quality nor covariance: nothing held against it
     assert judge(Frame(0, 0.05, None, None), 0.003) == (True, '')
     assert judge(Frame(0, 0.05, None, STD_OK), 0.003)[0]
+    # a part that is published but did not come for this image: nothing says it was fine
+    ok, why = judge(Frame(0, 0.05, None, STD_OK, ('quality',)), 0.003)
+    assert not ok and why == 'no quality for this image'
 
 
 def test_params_are_validated_with_one_line_errors():
@@ -234,13 +237,13 @@ def test_frame_join_by_stamp_in_any_order():
     assert j.complete(0, True, True) and j.complete(20 * MS, True, True)
     assert not j.complete(40 * MS, True, False)
     assert (j.newest_position, j.newest_quality, j.newest_variance) == (20 * MS, 60 * MS, 20 * MS)
-    frames = j.take(20 * MS)
+    frames = j.take(20 * MS, True, True)
     assert frames == [Frame(0, 0.04, GOOD, STD_OK), Frame(20 * MS, 0.05, BAD, STD_BAD)]
     assert j.take(20 * MS) == [] and len(j) == 0
     j.add_position(40 * MS, 0.06)                          # its quality never comes
-    assert j.take(40 * MS) == [Frame(40 * MS, 0.06, None, None)]
+    assert j.take(40 * MS, True, False) == [Frame(40 * MS, 0.06, None, None, ('quality',))]
     j.add_position(60 * MS, 0.07)
-    assert j.take(60 * MS) == [Frame(60 * MS, 0.07, GOOD, None)]
+    assert j.take(60 * MS) == [Frame(60 * MS, 0.07, GOOD, None)]     # nothing waited for
 
 
 def test_frame_join_on_the_wall_clock_waits_for_the_parts_then_goes_without():
@@ -252,7 +255,8 @@ def test_frame_join_on_the_wall_clock_waits_for_the_parts_then_goes_without():
     j.add_variance(0, STD_OK)
     assert j.take_ready(10.03, 0.1, True, True) == [Frame(0, 0.04, GOOD, STD_OK)]
     assert j.take_ready(10.05, 0.1, True, True) == []
-    assert j.take_ready(10.13, 0.1, True, True) == [Frame(20 * MS, 0.05, None, None)]
+    assert j.take_ready(10.13, 0.1, True, True) == [
+        Frame(20 * MS, 0.05, None, None, ('quality', 'covariance'))]
     # nothing to wait for: at once
     j.add_position(40 * MS, 0.06, arrival_s=10.2)
     assert j.take_ready(10.2, 0.1, False, False) == [Frame(40 * MS, 0.06, None, None)]
@@ -281,3 +285,54 @@ def test_node_reads_the_quality_status_and_validates_its_parameters():
                      (dict(guard_wait_s=-0.1), 'guard_wait_s')):
         with pytest.raises(ConfigError, match=name):
             ElongationConfig(**kw).validate()
+
+
+def test_a_frame_whose_quality_never_comes_is_not_trusted():
+    """The estimator publishes quality, but this frame's did not come in time: a hold, as a
+    flagged frame would make, not a trusted frame."""
+    loop, plant = settled()
+    p_hold = loop.ctrl.last_output_pa
+    j = FrameJoin()
+    for k in range(10):
+        t = 4.0 + k * DT
+        j.add_position(int(round(t * 1e9)), plant.z + 0.01, arrival_s=t)   # 10 mm off
+        for frame in j.take_ready(t + 0.2, 0.1, True, True):
+            loop.frame(t, frame)
+        loop.step(t)
+    assert loop.state is GuardState.HOLDING and 'no quality and covariance' in loop.guard.reason
+    assert loop.ctrl.last_output_pa == p_hold                 # nothing chased
+
+
+def test_a_new_setpoint_during_a_hold_moves_to_its_feedforward():
+    loop, plant = settled()
+    run(loop, plant, 4.0, 0.2, quality=BAD)
+    assert loop.state is GuardState.HOLDING
+    taken, change = loop.set_setpoint(4.2, 0.07)
+    assert taken and change is None                           # still holding
+    _, ps, integ, states = run(loop, plant, 4.2, 0.5, quality=BAD)
+    assert all(s is GuardState.HOLDING for s in states)
+    ff = float(np.interp(0.07, ZK, PK))
+    assert np.all(ps == pytest.approx(ff + integ[0]))         # open loop, integrator frozen
+    assert np.all(integ == integ[0])
+
+
+def test_a_new_setpoint_once_vented_tries_again_then_vents_again():
+    """Vented at rest, where the estimate stays uncertain: the same setpoint keeps it vented;
+    a new one is tried open loop for hold_timeout_s, then vented again; trusted frames on the
+    way take the loop back to tracking."""
+    loop, plant = settled(hold_timeout_s=0.5, resume_frames=5)
+    run(loop, plant, 4.0, 1.5, z_var=STD_BAD)
+    assert loop.state is GuardState.VENTED and plant.z < 0.02
+    assert loop.set_setpoint(5.5, 0.05) == (True, None)      # the same setpoint: no news
+    _, ps, _, states = run(loop, plant, 5.5, 0.5, z_var=STD_BAD)
+    assert all(s is GuardState.VENTED for s in states) and np.all(ps == VENT_PA)
+    taken, change = loop.set_setpoint(6.0, 0.04)
+    assert taken and change.new is GuardState.HOLDING and 'new setpoint' in change.reason
+    ts, ps, _, states = run(loop, plant, 6.0, 1.0, z_var=STD_BAD)
+    k = states.index(GuardState.VENTED)
+    assert ts[k] - 6.0 == pytest.approx(0.5)
+    assert np.all(ps[:k] == pytest.approx(float(np.interp(0.04, ZK, PK)) + loop.ctrl.integral_pa))
+    assert np.all(ps[k:] == VENT_PA)
+    loop.set_setpoint(7.0, 0.06)                              # again, and now trusted frames
+    _, _, _, states = run(loop, plant, 7.0, 3.0)
+    assert states[4] is GuardState.TRACKING and plant.z == pytest.approx(0.06, abs=0.0005)

@@ -108,6 +108,8 @@ class ElongationController:
         self._t_last: float | None = None
         self.integral_pa = 0.0
         self.last_output_pa: float | None = None
+        #: the setpoint that ``last_output_pa`` was computed for (None: a vent, or none yet)
+        self._output_for: float | None = None
         self.stale = False
         self._slope = Slope(1.0)
         self._outside_s = 0.0
@@ -155,9 +157,10 @@ class ElongationController:
                 ff = static_feedforward(self.p.ff_z_m, self.p.ff_p_pa, self.z_setpoint)
                 self.last_output_pa = min(max(ff + self.integral_pa, self.p.p_min_pa),
                                           self.p.p_max_pa)
+                self._output_for = self.z_setpoint
                 return self.last_output_pa
             self.integral_pa = 0.0
-            self.last_output_pa = None
+            self.last_output_pa = self._output_for = None
             return VENT_PA
         assert self.z_filtered is not None
         ff = static_feedforward(self.p.ff_z_m, self.p.ff_p_pa, self.z_setpoint)
@@ -195,19 +198,21 @@ class ElongationController:
         u = min(max(ff + self.p.kp_pa_per_m * e_p + self.integral_pa, self.p.p_min_pa),
                 self.p.p_max_pa)
         self.last_output_pa = u
+        self._output_for = self.z_setpoint
         return u
 
     def hold(self, t: float) -> float | None:
         """The step at ``t`` while the feedback is not trusted: the last pressure setpoint of a
         trusted step, integrator and reference frozen. Before any (a start on untrusted
-        frames, or after a stale feedback vented) it is open loop on the best guess, as a
-        stale feedback's hold is: the feedforward plus the learned trim.
+        frames, or after a vent), or when the setpoint has changed since it, it is open loop on
+        the best guess, as a stale feedback's hold is: the feedforward of the setpoint plus the
+        learned trim.
 
         Returns None when there is nothing to command yet (no elongation setpoint)."""
         self._t_last = t
         if self.z_setpoint is None:
             return None
-        if self.last_output_pa is None:
+        if self.last_output_pa is None or self._output_for != self.z_setpoint:
             ff = static_feedforward(self.p.ff_z_m, self.p.ff_p_pa, self.z_setpoint)
             return min(max(ff + self.integral_pa, self.p.p_min_pa), self.p.p_max_pa)
         return self.last_output_pa
@@ -219,7 +224,7 @@ class ElongationController:
         self._t_last = t
         if self.z_setpoint is None:
             return None
-        self.last_output_pa = VENT_PA
+        self.last_output_pa, self._output_for = VENT_PA, None
         return VENT_PA
 
     def restart(self) -> None:

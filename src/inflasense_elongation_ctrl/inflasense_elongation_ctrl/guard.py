@@ -20,8 +20,17 @@ together by that stamp; :class:`FeedbackGuard` decides, frame by frame, what the
     a hold ends only by ``resume_frames`` trusted frames in a row): the loop commands the vent
     (0 Pa gauge) until the feedback has been trusted again for ``vent_resume_s``.
 
-A frame without a quality message or without a covariance (an estimator that does not publish
-them) is not a flag: its missing part is not held against it.
+A frame without a quality message or without a covariance is judged by what the estimator
+publishes: from an estimator that publishes neither (no publisher on their topics), it is not a
+flag; from one that does, a part that did not come (lost, or later than the wait for it) is not
+trusted, since nothing then says the image was fine.
+
+The setpoint is the user's command, honoured as far as untrusted feedback allows: a new setpoint
+during a hold moves the held pressure to the feedforward of the new setpoint (open loop, the
+integrator frozen), and a new setpoint once vented tries again: a hold from that moment, open
+loop on the feedforward, venting again after ``hold_timeout_s`` if the feedback stays
+untrusted (an actuator vented at rest, where the estimate is least certain, would otherwise
+stay vented until the node restarts).
 """
 from __future__ import annotations
 
@@ -85,6 +94,8 @@ class Frame:
     z_m: float
     quality: Quality | None = None       # None: no quality message for this image
     z_var_m2: float | None = None        # None: no covariance for this image
+    #: the parts that were waited for and did not come (topic names)
+    missing: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -99,7 +110,10 @@ class Change:
 
 def judge(frame: Frame, max_z_std_m: float) -> tuple[bool, str]:
     """(trusted, why not) of one frame: flagged, or z std above ``max_z_std_m`` (a variance
-    that is not a finite number >= 0 is not trusted either). A missing part is not a flag."""
+    that is not a finite number >= 0 is not trusted either), or a part waited for that did
+    not come. A part nobody publishes is not a flag."""
+    if frame.missing:
+        return False, f'no {" and ".join(frame.missing)} for this image'
     q = frame.quality
     if q is not None and q.flagged:
         figures = f' (score {q.score} > {q.threshold})' if q.score and q.threshold else ''
@@ -138,6 +152,15 @@ class FeedbackGuard:
         self.state, self.reason, self.since_s = new, reason, t_s
         self.changes += 1
         return change
+
+    def new_setpoint(self, t_s: float) -> Change | None:
+        """A new elongation setpoint at ``t_s``: once vented, a hold from now (the loop tries
+        the new setpoint open loop; the hold's timeout runs again)."""
+        if self.state is not GuardState.VENTED:
+            return None
+        self._hold_onset_s = t_s
+        self._good, self._good_since_s = 0, None
+        return self._go(t_s, GuardState.HOLDING, 'new setpoint while vented')
 
     def observe(self, t_s: float, trusted: bool, why: str = '') -> Change | None:
         """A frame of image time ``t_s``, trusted or not (``why``); the change it makes."""
@@ -186,6 +209,21 @@ class GuardedLoop:
         self.guard = guard
         #: image time of the newest frame with an estimate, trusted or not
         self.t_frame: float | None = None
+        #: vented since the feedback was last trusted (the return to tracking restarts the
+        #: reference from the measured elongation)
+        self._vented = False
+
+    def set_setpoint(self, t_s: float, z_m: float) -> tuple[bool, Change | None]:
+        """A new elongation setpoint (m) at ``t_s``: (taken, the guard's change).
+
+        Refused as :meth:`ElongationController.set_setpoint` refuses; the same setpoint again
+        is no news (a sequence that repeats its setpoint does not re-arm a vented loop)."""
+        old = self.ctrl.z_setpoint
+        if not self.ctrl.set_setpoint(z_m):
+            return False, None
+        if self.guard is None or old is None or z_m == old:
+            return True, None
+        return True, self.guard.new_setpoint(t_s)
 
     @property
     def state(self) -> GuardState:
@@ -205,13 +243,16 @@ class GuardedLoop:
         if not math.isfinite(frame.z_m) or self.ctrl.z_setpoint is None:
             return fed, None     # no estimate (it ages into staleness), or no loop yet
         change = self.guard.observe(t_s, trusted, why)
-        if change is not None and change.old is GuardState.VENTED:
+        if change is not None and change.new is GuardState.TRACKING and self._vented:
             self.ctrl.restart()
+            self._vented = False
         return fed, change
 
     def step(self, t_s: float) -> tuple[float | None, Change | None]:
         """The control step at ``t_s``: (gauge pressure setpoint Pa or None, the change)."""
         change = None if self.guard is None else self.guard.update(t_s)
+        if self.state is GuardState.VENTED:
+            self._vented = True
         if self.state is GuardState.HOLDING:
             p = self.ctrl.p
             if p.stale_action == 'vent' and (self.t_frame is None or t_s - self.t_frame
@@ -271,33 +312,39 @@ class FrameJoin:
         return ((not need_quality or stamp_ns in self._quality)
                 and (not need_variance or stamp_ns in self._var))
 
-    def _pop(self) -> Frame:
+    def _pop(self, need_quality: bool, need_variance: bool) -> Frame:
         stamp, z, _ = self._frames.popleft()
-        frame = Frame(stamp, z, self._quality.pop(stamp, None), self._var.pop(stamp, None))
+        quality, var = self._quality.pop(stamp, None), self._var.pop(stamp, None)
+        missing = tuple(name for name, need, got in (('quality', need_quality, quality),
+                                                     ('covariance', need_variance, var))
+                        if need and got is None)
+        frame = Frame(stamp, z, quality, var, missing)
         for d in (self._quality, self._var):
             for old in [s for s in d if s < stamp]:
                 del d[old]
         return frame
 
-    def take(self, u_ns: int) -> list[Frame]:
+    def take(self, u_ns: int, need_quality: bool = False, need_variance: bool = False
+             ) -> list[Frame]:
         """Sim time: the frames stamped at or before ``u_ns``, oldest first, with what has come
-        of their parts."""
+        of their parts (those needed and not come named in ``missing``)."""
         out = []
         while self._frames and self._frames[0][0] <= u_ns:
-            out.append(self._pop())
+            out.append(self._pop(need_quality, need_variance))
         return out
 
     def take_ready(self, now_s: float, wait_s: float, need_quality: bool,
                    need_variance: bool) -> list[Frame]:
         """Wall clock: the oldest frames, in order, while each is complete or has waited
-        ``wait_s`` since its position came (then it goes with what it has)."""
+        ``wait_s`` since its position came (then it goes with what it has, the parts needed
+        and not come named in ``missing``)."""
         out = []
         while self._frames:
             stamp, _, arrival = self._frames[0]
             if not (self.complete(stamp, need_quality, need_variance)
                     or now_s - arrival >= wait_s):
                 break
-            out.append(self._pop())
+            out.append(self._pop(need_quality, need_variance))
         return out
 
     def __len__(self) -> int:

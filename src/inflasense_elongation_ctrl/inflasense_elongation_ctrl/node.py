@@ -12,9 +12,11 @@ image and with its stamp, /estimate/quality (DiagnosticArray, WARN: out of distr
 /estimate/pose (PoseWithCovarianceStamped, covariance[14] the z variance). A frame flagged, or
 whose z standard deviation exceeds ``max_z_std_m``, is not trusted: the loop holds the last
 trusted pressure setpoint (integrator frozen), vents after ``hold_timeout_s`` of it, and
-resumes after ``resume_frames`` trusted frames (``vent_resume_s`` of them once vented). The
-quality and the covariance are waited for only while their topics have a publisher; without
-one the loop runs as it would unguarded. The state and its reason are in /diagnostics, and each
+resumes after ``resume_frames`` trusted frames (``vent_resume_s`` of them once vented); a new
+setpoint is followed open loop on its feedforward while holding, and once vented starts a new
+hold. The quality and the covariance are waited for only while their topics have a publisher
+(without one the loop runs as it would unguarded); a part published but not come in time makes
+its frame untrusted. The state and its reason are in /diagnostics, and each
 change is logged.
 
 With ``use_sim_time`` (a lockstep simulation) the loop runs on /clock: its step at instant t waits
@@ -342,10 +344,14 @@ class ElongationNode(Node):
                 self.late_inputs += 1
             self._setpoints.push(stamp, float(msg.point.z))
             return
-        self._take_setpoint(float(msg.point.z))
+        self._take_setpoint(float(msg.point.z), time.monotonic())
 
-    def _take_setpoint(self, z: float) -> None:
-        if not self.ctrl.set_setpoint(z):
+    def _take_setpoint(self, z: float, t: float) -> None:
+        """A setpoint at ``t`` (the clock of the frames and steps: sim time, or monotonic)."""
+        taken, change = self.loop.set_setpoint(t, z)
+        if change is not None:
+            self._log_change(change)
+        if not taken:
             self.get_logger().warning(
                 f'/elongation/setpoint refused: z = {z!r} m (accepted: '
                 f'{self.cfg.z_min_m:g} .. {self.cfg.z_max_m:g} m)', throttle_duration_sec=1.0)
@@ -376,8 +382,8 @@ class ElongationNode(Node):
                 if value:
                     self._setpoints.push(stamp, float(value))
             for _, z in self._setpoints.take(t_ns):
-                self._take_setpoint(z)
-            for frame in self._frames.take(t_ns):
+                self._take_setpoint(z, self.clock.stamp_s(t_ns))
+            for frame in self._frames.take(t_ns, self._need_quality, self._need_variance):
                 self._deliver(frame, self.clock.stamp_s(frame.stamp_ns))
             p = self._step(self.clock.stamp_s(t_ns), t_ns + self._period_ns)
             self.lockstep.report(t_ns + self._period_ns, **{
