@@ -249,3 +249,32 @@ def test_cpu_model_from_cpuinfo(tmp_path: Path) -> None:
                     'model name\t: Intel(R) Core(TM) i7-8550U CPU @ 1.80GHz\n')
     assert results.cpu_model(info) == 'Intel(R) Core(TM) i7-8550U CPU @ 1.80GHz'
     assert results.cpu_model(tmp_path / 'none')   # falls back to platform, never empty
+
+
+def test_every_seed_reproduced_beside_the_run(demo_dir: Path) -> None:
+    reproduce = demo_dir / 'bags' / 'reproduce'
+    shape = {'shape': {'rmse_mm': [0.6, 1.3, 2.2, 3.5]},
+             'pose': {'rmse_mm': {'x': 2.49, 'y': 1.61, 'z': 2.47}, 'tilt_rmse_deg': 3.11},
+             'uncertainty': {'coverage_90': {'x': 0.932, 'y': 0.88, 'z': 0.862}},
+             'ood': {'false_alarm_rate': 0.0}}
+    out = demo_dir / 'docs' / 'results.md'
+    (reproduce / 'seed1' / 'eval.json').write_text(json.dumps({**EVAL, **shape}))
+    assert results.main(_parse([])) == 0
+    assert '## Every seed reproduced' not in out.read_text()        # one seed: no table
+    for name, tilt in (('seed10', 2.5), ('seed3', 2.67)):
+        run = reproduce / name
+        run.mkdir()
+        (run / 'eval.json').write_text(json.dumps(
+            {**EVAL, **shape, 'pose': {**shape['pose'], 'tilt_rmse_deg': tilt}}))
+    (reproduce / 'seed3' / 'fault_smear.json').write_text(json.dumps(
+        {'ood': {'detection_rate': 0.9}}))
+    (reproduce / 'seed2').mkdir()                  # no evaluation: not a row
+    assert results.main(_parse([])) == 0
+    text = out.read_text()
+    rows = [ln for ln in text.split('## Every seed reproduced')[1].split('##')[0].splitlines()
+            if ln.startswith('| `seed')]
+    assert [r.split('|')[1].strip() for r in rows] == ['`seed1`', '`seed3`', '`seed10`']
+    assert '| 2.67 |' in rows[1] and '| smear 90% |' in rows[1] and '| n/a |' in rows[0]
+    assert '93.2% / 88.0% / 86.2%' in rows[2]
+    assert text.index('## Every seed reproduced') < text.index('## Closed loop')
+    assert 'bags/reproduce/seed3/eval.json' in text.splitlines()[-1]     # among the inputs

@@ -407,6 +407,54 @@ def beyond_section(ev: dict[str, Any], faults: dict[str, dict[str, Any]]) -> lis
     return lines + _table(['figure', 'this run', 'target'], rows)
 
 
+def seed_runs(run: Path) -> list[Path]:
+    """The evaluations of ``run`` and of the other seeds beside it (``seed*/eval.json``,
+    e.g. ``scripts/reproduce --seed N``) whose model has the shape head, in seed order."""
+    def key(p: Path) -> tuple[int, str]:
+        digits = ''.join(c for c in p.parent.name if c.isdigit())
+        return (int(digits) if digits else 0, p.parent.name)
+    found = []
+    for p in sorted({run / 'eval.json', *run.parent.glob('seed*/eval.json')}, key=key):
+        try:
+            if p.is_file() and isinstance(json.loads(p.read_text()).get('pose'), dict):
+                found.append(p)
+        except (OSError, ValueError):
+            continue
+    return found
+
+
+def seeds_section(evals: Sequence[Path]) -> list[str]:
+    """The figures of the section above for every seed reproduced (nothing for fewer than 2)."""
+    if len(evals) < 2:
+        return []
+    rows = []
+    for p in evals:
+        ev = json.loads(p.read_text())
+        cam = ev.get('rmse_mm') or {}
+        pose = ev.get('pose') or {}
+        r = pose.get('rmse_mm') or {}
+        cov = (ev.get('uncertainty') or {}).get('coverage_90') or {}
+        faults = _fault_evals(p.parent)
+        caught = ', '.join(f'{name} {_num((fe.get("ood") or {}).get("detection_rate"), "{:.0%}")}'
+                           for name, fe in faults.items())
+        rows.append([f'`{p.parent.name}`', str(ev.get('frames', '?')),
+                     ' / '.join(_num(cam.get(a)) for a in 'xyz'),
+                     ' / '.join(_num(r.get(a)) for a in 'xyz'),
+                     _num(pose.get('tilt_rmse_deg')),
+                     ' / '.join(_num(v) for v in (ev.get('shape') or {}).get('rmse_mm') or []),
+                     ' / '.join(_num(cov.get(a), '{:.1%}') for a in 'xyz'),
+                     _num((ev.get('ood') or {}).get('false_alarm_rate'), '{:.2%}'),
+                     caught or 'n/a'])
+    return ['## Every seed reproduced', '',
+            'The same figures for each `scripts/reproduce --seed N` run found beside it (each '
+            'its own training, calibration, test and fault runs; the test run is another seed '
+            'than the training run):', '',
+            *_table(['run', 'test frames', 'camera RMSE x / y / z (mm)',
+                     'lid pose RMSE x / y / z (mm)', 'lid tilt RMSE (deg)',
+                     'layer centres RMSE, base up (mm)', '90 % coverage x / y / z',
+                     'guard false alarms', 'faulted frames flagged'], rows)]
+
+
 def control_section(control: dict[str, Any]) -> list[str]:
     c = control.get('control') or {}
     rmse = control.get('rmse_mm') or {}
@@ -499,11 +547,15 @@ def render(inputs: Inputs, *, now: _dt.datetime | None = None) -> str:
              *paper_section(ev, train, control, search), '',
              *train_section(train, inputs.train_txt), '',
              *replay_section(ev), '',
-             *beyond_section(ev, _fault_evals(inputs.eval_json.parent)), '',
-             *control_section(control)]
+             *beyond_section(ev, _fault_evals(inputs.eval_json.parent)), '']
+    seeds = seed_runs(inputs.eval_json.parent)
+    if len(seeds) >= 2:
+        lines += [*seeds_section(seeds), '']
+    lines += [*control_section(control)]
     if bench is not None and inputs.bench_json is not None:
         lines += ['', *speed_section(bench, inputs.bench_json)]
+    others = [p for p in seeds if p != inputs.eval_json] if len(seeds) >= 2 else []
     lines += ['', 'Inputs: ' + ', '.join(f'`{p}`' for p in (
         inputs.eval_json, inputs.train_txt, inputs.search_csv, inputs.control_json,
-        inputs.bench_json) if p is not None) + '.']
+        inputs.bench_json, *others) if p is not None) + '.']
     return '\n'.join(lines) + '\n'
