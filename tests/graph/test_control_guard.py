@@ -231,11 +231,15 @@ def test_controller_input_handling_on_the_wall_clock(procs, probe):
     held = [p for p in gauge_since(t_bad + 0.3) if p != 0.0]
     assert max(abs(p - p_held) for p in held) <= 0.5
     ctrl.wait_for_output('feedback guard: holding -> vented', 5)
-    # a new setpoint while vented: open loop on its feedforward, then vented again
-    src.z_sp = 0.06
-    ctrl.wait_for_output('feedback guard: vented -> holding: new setpoint while vented', 5)
+    # a new setpoint while vented: tried open loop on its feedforward once the vent has lasted
+    # hold_timeout_s, then vented again
     t_new = time.monotonic()
-    wait_until(lambda: any(p > 100.0 for p in gauge_since(t_new)), 2, 'the new setpoint tried')
+    src.z_sp = 0.06
+    ctrl.wait_for_output('feedback guard: vented -> holding: new setpoint while vented',
+                         HOLD_TIMEOUT_S + 3.0)
+    tried = wait_until(lambda: [p for p in gauge_since(t_new) if p != 0.0], 2,
+                       'the new setpoint tried')
+    assert tried[0] > p_held + 5.0           # the feedforward of 60 mm, not the held 50 mm's
     wait_until(lambda: sum('feedback guard: holding -> vented' in ln for ln in ctrl.lines) == 2,
                HOLD_TIMEOUT_S + 2.0, 'the second vent')
     src.set_bad(False)

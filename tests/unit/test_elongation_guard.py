@@ -307,8 +307,7 @@ def test_a_new_setpoint_during_a_hold_moves_to_its_feedforward():
     loop, plant = settled()
     run(loop, plant, 4.0, 0.2, quality=BAD)
     assert loop.state is GuardState.HOLDING
-    taken, change = loop.set_setpoint(4.2, 0.07)
-    assert taken and change is None                           # still holding
+    assert loop.set_setpoint(0.07)
     _, ps, integ, states = run(loop, plant, 4.2, 0.5, quality=BAD)
     assert all(s is GuardState.HOLDING for s in states)
     ff = float(np.interp(0.07, ZK, PK))
@@ -317,22 +316,33 @@ def test_a_new_setpoint_during_a_hold_moves_to_its_feedforward():
 
 
 def test_a_new_setpoint_once_vented_tries_again_then_vents_again():
-    """Vented at rest, where the estimate stays uncertain: the same setpoint keeps it vented;
-    a new one is tried open loop for hold_timeout_s, then vented again; trusted frames on the
-    way take the loop back to tracking."""
+    """Vented at rest, where the estimate stays uncertain: the same setpoint, or one within
+    0.5 mm, keeps it vented; a new one is tried open loop once the vent has lasted
+    hold_timeout_s, for hold_timeout_s, then vented again; trusted frames on the way take the
+    loop back to tracking, from the measured elongation (no proportional kick)."""
     loop, plant = settled(hold_timeout_s=0.5, resume_frames=5)
     run(loop, plant, 4.0, 1.5, z_var=STD_BAD)
     assert loop.state is GuardState.VENTED and plant.z < 0.02
-    assert loop.set_setpoint(5.5, 0.05) == (True, None)      # the same setpoint: no news
+    assert loop.set_setpoint(0.05) and loop.set_setpoint(0.0502)     # no news
     _, ps, _, states = run(loop, plant, 5.5, 0.5, z_var=STD_BAD)
     assert all(s is GuardState.VENTED for s in states) and np.all(ps == VENT_PA)
-    taken, change = loop.set_setpoint(6.0, 0.04)
-    assert taken and change.new is GuardState.HOLDING and 'new setpoint' in change.reason
+    assert loop.set_setpoint(0.04)
     ts, ps, _, states = run(loop, plant, 6.0, 1.0, z_var=STD_BAD)
+    assert states[0] is GuardState.HOLDING and loop.guard.changes >= 3
     k = states.index(GuardState.VENTED)
     assert ts[k] - 6.0 == pytest.approx(0.5)
     assert np.all(ps[:k] == pytest.approx(float(np.interp(0.04, ZK, PK)) + loop.ctrl.integral_pa))
     assert np.all(ps[k:] == VENT_PA)
-    loop.set_setpoint(7.0, 0.06)                              # again, and now trusted frames
-    _, _, _, states = run(loop, plant, 7.0, 3.0)
-    assert states[4] is GuardState.TRACKING and plant.z == pytest.approx(0.06, abs=0.0005)
+    # a new setpoint right after that vent waits for the vent to have lasted hold_timeout_s
+    assert loop.set_setpoint(0.06)
+    ts, ps, _, states = run(loop, plant, 7.0, 0.3, z_var=STD_BAD)
+    j = states.index(GuardState.HOLDING)
+    t_vent = 6.0 + 0.5
+    assert ts[j] == pytest.approx(t_vent + 0.5) and np.all(ps[:j] == VENT_PA)
+    # trusted frames now: back to tracking after resume_frames, the reference restarting from
+    # the measured elongation
+    ts, ps, _, states = run(loop, plant, 7.3, 3.0)
+    k = states.index(GuardState.TRACKING)
+    assert k == 4
+    assert abs(ps[k] - ps[k - 1]) < 15.0
+    assert plant.z == pytest.approx(0.06, abs=0.0005)

@@ -16,9 +16,9 @@ together by that stamp; :class:`FeedbackGuard` decides, frame by frame, what the
     loop on the feedforward, as on a stale feedback. ``resume_frames`` trusted frames in a row
     end the hold.
 ``vented``
-    the hold lasted ``hold_timeout_s`` (from its first untrusted frame, whatever came between:
-    a hold ends only by ``resume_frames`` trusted frames in a row): the loop commands the vent
-    (0 Pa gauge) until the feedback has been trusted again for ``vent_resume_s``.
+    the hold lasted ``hold_timeout_s`` (from its onset, whatever came between: a hold ends only
+    by ``resume_frames`` trusted frames in a row): the loop commands the vent (0 Pa gauge) until
+    the feedback has been trusted again for ``vent_resume_s``, or a new setpoint re-arms it.
 
 A frame without a quality message or without a covariance is judged by what the estimator
 publishes: from an estimator that publishes neither (no publisher on their topics), it is not a
@@ -27,10 +27,13 @@ trusted, since nothing then says the image was fine.
 
 The setpoint is the user's command, honoured as far as untrusted feedback allows: a new setpoint
 during a hold moves the held pressure to the feedforward of the new setpoint (open loop, the
-integrator frozen), and a new setpoint once vented tries again: a hold from that moment, open
-loop on the feedforward, venting again after ``hold_timeout_s`` if the feedback stays
-untrusted (an actuator vented at rest, where the estimate is least certain, would otherwise
-stay vented until the node restarts).
+integrator frozen). A new setpoint once vented (one that differs from the present one by more
+than ``NEW_SETPOINT_M``) tries again once the vent has lasted ``hold_timeout_s``, so that the
+actuator has deflated: a hold from then, open loop on the feedforward, which ends as every hold
+does (``resume_frames`` trusted frames in a row, or the vent again ``hold_timeout_s`` later).
+An actuator vented at rest, where the estimate is least certain, would otherwise stay vented
+until the node restarts; a stream of ever new setpoints gets at most as long open loop as
+vented.
 """
 from __future__ import annotations
 
@@ -42,6 +45,10 @@ from dataclasses import dataclass
 from inflasense_common.errors import ConfigError
 
 from .controller import ElongationController
+
+#: a setpoint that differs from the present one by more than this (m) is a new one to a vented
+#: loop (a repeated or jittering setpoint does not re-arm it)
+NEW_SETPOINT_M = 0.0005
 
 
 class GuardState(enum.Enum):
@@ -146,21 +153,21 @@ class FeedbackGuard:
         self._hold_onset_s: float | None = None  # first untrusted frame of the hold
         self._good = 0                           # trusted frames in a row
         self._good_since_s: float | None = None  # first of them
+        self._rearm = False                      # a new setpoint came while vented
 
     def _go(self, t_s: float, new: GuardState, reason: str) -> Change:
+        self._rearm = False
         change = Change(t_s, self.state, new, reason)
         self.state, self.reason, self.since_s = new, reason, t_s
         self.changes += 1
         return change
 
-    def new_setpoint(self, t_s: float) -> Change | None:
-        """A new elongation setpoint at ``t_s``: once vented, a hold from now (the loop tries
-        the new setpoint open loop; the hold's timeout runs again)."""
-        if self.state is not GuardState.VENTED:
-            return None
-        self._hold_onset_s = t_s
-        self._good, self._good_since_s = 0, None
-        return self._go(t_s, GuardState.HOLDING, 'new setpoint while vented')
+    def new_setpoint(self) -> None:
+        """A new elongation setpoint: once vented, :meth:`update` re-arms the loop when the vent
+        has lasted ``hold_timeout_s`` (a hold from then: the loop tries the new setpoint open
+        loop, and the hold's timeout runs again)."""
+        if self.state is GuardState.VENTED:
+            self._rearm = True
 
     def observe(self, t_s: float, trusted: bool, why: str = '') -> Change | None:
         """A frame of image time ``t_s``, trusted or not (``why``); the change it makes."""
@@ -187,11 +194,17 @@ class FeedbackGuard:
         return None
 
     def update(self, t_s: float) -> Change | None:
-        """The control step at ``t_s``: vents a hold that has lasted ``hold_timeout_s``."""
+        """The control step at ``t_s``: vents a hold that has lasted ``hold_timeout_s``, and
+        re-arms a vent of that age that a new setpoint came to."""
         if (self.state is GuardState.HOLDING and self._hold_onset_s is not None
                 and t_s - self._hold_onset_s >= self.p.hold_timeout_s):
             return self._go(t_s, GuardState.VENTED,
                             f'untrusted for {t_s - self._hold_onset_s:.2f} s ({self.reason})')
+        if (self.state is GuardState.VENTED and self._rearm and self.since_s is not None
+                and t_s - self.since_s >= self.p.hold_timeout_s):
+            self._hold_onset_s = t_s
+            self._good, self._good_since_s = 0, None
+            return self._go(t_s, GuardState.HOLDING, 'new setpoint while vented')
         return None
 
 
@@ -200,8 +213,9 @@ class GuardedLoop:
     controller alone): what elongation_ctrl_node runs, frame by frame and step by step.
 
     Trusted frames go to the controller's filter, untrusted ones nowhere; while holding the
-    controller repeats its last trusted output, vented it commands the vent, and back to
-    tracking after a vent its reference restarts from the measured elongation.
+    controller repeats its last trusted output (the feedforward of a setpoint that came since),
+    vented it commands the vent, and back to tracking after a vent its reference restarts
+    from the measured elongation.
     """
 
     def __init__(self, ctrl: ElongationController, guard: FeedbackGuard | None) -> None:
@@ -213,17 +227,17 @@ class GuardedLoop:
         #: reference from the measured elongation)
         self._vented = False
 
-    def set_setpoint(self, t_s: float, z_m: float) -> tuple[bool, Change | None]:
-        """A new elongation setpoint (m) at ``t_s``: (taken, the guard's change).
-
-        Refused as :meth:`ElongationController.set_setpoint` refuses; the same setpoint again
-        is no news (a sequence that repeats its setpoint does not re-arm a vented loop)."""
+    def set_setpoint(self, z_m: float) -> bool:
+        """A new elongation setpoint (m); refused (False) as
+        :meth:`ElongationController.set_setpoint` refuses. One within ``NEW_SETPOINT_M`` of the
+        present one is no news to the guard (a sequence that repeats its setpoint does not
+        re-arm a vented loop)."""
         old = self.ctrl.z_setpoint
         if not self.ctrl.set_setpoint(z_m):
-            return False, None
-        if self.guard is None or old is None or z_m == old:
-            return True, None
-        return True, self.guard.new_setpoint(t_s)
+            return False
+        if self.guard is not None and old is not None and abs(z_m - old) > NEW_SETPOINT_M:
+            self.guard.new_setpoint()
+        return True
 
     @property
     def state(self) -> GuardState:

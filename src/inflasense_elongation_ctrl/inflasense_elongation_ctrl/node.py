@@ -14,10 +14,10 @@ whose z standard deviation exceeds ``max_z_std_m``, is not trusted: the loop hol
 trusted pressure setpoint (integrator frozen), vents after ``hold_timeout_s`` of it, and
 resumes after ``resume_frames`` trusted frames (``vent_resume_s`` of them once vented); a new
 setpoint is followed open loop on its feedforward while holding, and once vented starts a new
-hold. The quality and the covariance are waited for only while their topics have a publisher
-(without one the loop runs as it would unguarded); a part published but not come in time makes
-its frame untrusted. The state and its reason are in /diagnostics, and each
-change is logged.
+hold when the vent has lasted ``hold_timeout_s``. The quality and the covariance are waited for
+only while their topics have a publisher (without one the loop runs as it would unguarded); a
+part published but not come in time makes its frame untrusted. The state and its reason are in
+/diagnostics, and each change is logged.
 
 With ``use_sim_time`` (a lockstep simulation) the loop runs on /clock: its step at instant t waits
 for the feedback stamped t (the estimate of the frame it belongs to, with its quality and
@@ -223,6 +223,7 @@ class ElongationNode(Node):
         self._need_variance = False
         self._pending = PendingSteps(self._period_ns, self.cfg.lockstep_wait_s)
         self._last_step_ns = -1
+        self._commanded: float | None = None      # the last step's pressure setpoint (gauge Pa)
         self.lockstep_timeouts = 0
         self.late_inputs = 0      # inputs meant for a step that had run already
         topic, type_path = FEEDBACK_TOPICS[self.cfg.feedback]
@@ -344,14 +345,10 @@ class ElongationNode(Node):
                 self.late_inputs += 1
             self._setpoints.push(stamp, float(msg.point.z))
             return
-        self._take_setpoint(float(msg.point.z), time.monotonic())
+        self._take_setpoint(float(msg.point.z))
 
-    def _take_setpoint(self, z: float, t: float) -> None:
-        """A setpoint at ``t`` (the clock of the frames and steps: sim time, or monotonic)."""
-        taken, change = self.loop.set_setpoint(t, z)
-        if change is not None:
-            self._log_change(change)
-        if not taken:
+    def _take_setpoint(self, z: float) -> None:
+        if not self.loop.set_setpoint(z):
             self.get_logger().warning(
                 f'/elongation/setpoint refused: z = {z!r} m (accepted: '
                 f'{self.cfg.z_min_m:g} .. {self.cfg.z_max_m:g} m)', throttle_duration_sec=1.0)
@@ -382,7 +379,7 @@ class ElongationNode(Node):
                 if value:
                     self._setpoints.push(stamp, float(value))
             for _, z in self._setpoints.take(t_ns):
-                self._take_setpoint(z, self.clock.stamp_s(t_ns))
+                self._take_setpoint(z)
             for frame in self._frames.take(t_ns, self._need_quality, self._need_variance):
                 self._deliver(frame, self.clock.stamp_s(frame.stamp_ns))
             p = self._step(self.clock.stamp_s(t_ns), t_ns + self._period_ns)
@@ -405,6 +402,7 @@ class ElongationNode(Node):
         ``effective_ns`` (now if None)."""
         was_stale = self.ctrl.stale
         p, change = self.loop.step(t)
+        self._commanded = p
         if change is not None:
             self._log_change(change)
         if self.ctrl.stale != was_stale:
@@ -448,7 +446,7 @@ class ElongationNode(Node):
             'rate_hz': f'{self._rate.rate_hz():.1f}',
             'feedback_rate_hz': f'{self._fb_rate.rate_hz():.1f}', 'feedback': self.cfg.feedback,
             'z_setpoint_m': c.z_setpoint, 'z_filtered_m': c.z_filtered,
-            'pressure_setpoint_gauge_pa': c.last_output_pa, 'integral_pa': c.integral_pa,
+            'pressure_setpoint_gauge_pa': self._commanded, 'integral_pa': c.integral_pa,
             **({'guard': 'off'} if not self.guarded else guard),
             **({'lockstep_timeouts': self.lockstep_timeouts, 'late_inputs': self.late_inputs}
                if self.clock.sim else {})}
