@@ -303,3 +303,33 @@ def test_children_die_with_a_killed_launcher():
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_python_interrupted_by_the_stop_itself_is_a_clean_stop():
+    """SIGINT where no handler of the child's runs: Python prints KeyboardInterrupt and exits
+    1; that is the stop asked for, while a child that exits 1 otherwise has failed."""
+    interrupted = script('''
+        import signal, sys, time
+        def on_int(*_):
+            print('KeyboardInterrupt', file=sys.stderr, flush=True)
+            sys.exit(1)
+        signal.signal(signal.SIGINT, on_int)
+        print('ready', flush=True)
+        time.sleep(60)
+    ''')
+    failing = script('''
+        import signal, sys, time
+        def on_int(*_):
+            print('could not save the state', file=sys.stderr, flush=True)
+            sys.exit(1)
+        signal.signal(signal.SIGINT, on_int)
+        print('ready', flush=True)
+        time.sleep(60)
+    ''')
+    for code, ok in ((interrupted, True), (failing, False)):
+        cap = Capture()
+        result = cap.make([ProcessSpec('node', code)]).run(1.0)
+        out = result.outcomes['node']
+        assert out.returncode == 1 and out.stop_signal == 'SIGINT'
+        assert result.ok is ok, (out.failure, cap.log_lines)
+        assert bool(out.failure) is not ok

@@ -39,6 +39,11 @@ __all__ = ['LaunchError', 'LaunchResult', 'Launcher', 'Outcome', 'ProcessSpec', 
 CLEAN_STOP_CODES = frozenset({0, -signal.SIGINT, -signal.SIGTERM,
                               128 + signal.SIGINT, 128 + signal.SIGTERM})
 
+#: The last line a Python child prints when the stop's SIGINT lands where no handler of its own
+#: runs (in the interpreter's start-up or shutdown, before or after its node's handlers): it then
+#: exits with status 1 instead of dying by the signal, and has stopped as asked all the same.
+PYTHON_INTERRUPTED = 'KeyboardInterrupt'
+
 _POLL_S = 0.02
 
 
@@ -160,8 +165,13 @@ class _Child:
     def running(self) -> bool:
         return self.popen is not None and self.popen.returncode is None
 
+    @property
+    def last_line(self) -> str:
+        """The last non-empty line it printed, stripped ('' if none)."""
+        return next((ln.strip() for ln in reversed(self.tail) if ln.strip()), '')
+
     def outcome(self) -> Outcome:
-        last = next((ln.strip() for ln in reversed(self.tail) if ln.strip()), '')
+        last = self.last_line
         return Outcome(self.spec.name, len(self.pids), tuple(self.pids), self.returncode,
                        self.failure, self.stop_signal, last)
 
@@ -397,8 +407,15 @@ class Launcher:
 
     @staticmethod
     def _last_words(child: _Child) -> str:
-        last = next((ln for ln in reversed(child.tail) if ln.strip()), '')
-        return f'; its last line: {last.strip()}' if last else ''
+        last = child.last_line
+        return f'; its last line: {last}' if last else ''
+
+    @staticmethod
+    def _interrupted(child: _Child, rc: int) -> bool:
+        """Whether a status 1 is Python's answer to the stop's SIGINT itself (its last line
+        ``KeyboardInterrupt``), not a failure of the child's own."""
+        return (rc == 1 and child.stop_signal == 'SIGINT'
+                and child.last_line == PYTHON_INTERRUPTED)
 
     def _signal_group(self, child: _Child, sig: int) -> None:
         if child.popen is None:
@@ -442,7 +459,7 @@ class Launcher:
             elif c.stop_signal == 'SIGKILL':
                 c.failure = 'did not stop on SIGINT nor SIGTERM: killed'
                 self._log(f'{c.spec.name} {c.failure}')
-            elif rc not in CLEAN_STOP_CODES:
+            elif rc not in CLEAN_STOP_CODES and not self._interrupted(c, rc):
                 c.failure = f'exited with {_describe_status(rc)} while stopping'
                 self._log(f'{c.spec.name} {c.failure}{self._last_words(c)}')
             elif c.stop_signal == 'SIGTERM':
