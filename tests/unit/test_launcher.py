@@ -308,27 +308,19 @@ def test_children_die_with_a_killed_launcher():
 def test_python_interrupted_by_the_stop_itself_is_a_clean_stop():
     """SIGINT where no handler of the child's runs: Python prints KeyboardInterrupt and exits
     1; that is the stop asked for, while a child that exits 1 otherwise has failed."""
-    interrupted = script('''
-        import signal, sys, time
-        def on_int(*_):
-            print('KeyboardInterrupt', file=sys.stderr, flush=True)
-            sys.exit(1)
-        signal.signal(signal.SIGINT, on_int)
-        print('ready', flush=True)
-        time.sleep(60)
-    ''')
-    failing = script('''
-        import signal, sys, time
-        def on_int(*_):
-            print('could not save the state', file=sys.stderr, flush=True)
-            sys.exit(1)
-        signal.signal(signal.SIGINT, on_int)
-        print('ready', flush=True)
-        time.sleep(60)
-    ''')
-    for code, ok in ((interrupted, True), (failing, False)):
+    def exits_1_on_sigint(last_words: str) -> tuple[str, ...]:
+        return script(f'''
+            import signal, sys, time
+            def on_int(*_):
+                print({last_words!r}, file=sys.stderr, flush=True)
+                sys.exit(1)
+            signal.signal(signal.SIGINT, on_int)
+            print('ready', flush=True)
+            time.sleep(60)
+        ''')
+    for last_words, ok in (('KeyboardInterrupt', True), ('could not save the state', False)):
         cap = Capture()
-        result = cap.make([ProcessSpec('node', code)]).run(1.0)
+        result = cap.make([ProcessSpec('node', exits_1_on_sigint(last_words))]).run(1.0)
         out = result.outcomes['node']
         assert out.returncode == 1 and out.stop_signal == 'SIGINT'
         assert result.ok is ok, (out.failure, cap.log_lines)
