@@ -252,6 +252,11 @@ def _num(v: Any, fmt: str = '{:.2f}') -> str:
     return str(v)
 
 
+def _xyz(d: dict[str, Any], fmt: str = '{:.2f}') -> str:
+    """The x, y and z values of ``d`` as 'x / y / z'."""
+    return ' / '.join(_num(d.get(a), fmt) for a in 'xyz')
+
+
 def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
     def cell(s: str) -> str:
         return str(s).replace('|', '\\|')
@@ -328,8 +333,7 @@ def _by_elongation_rows(by: dict[str, Any]) -> list[list[str]]:
         part = by.get(key)
         if part:
             rows.append([f'camera RMSE x / y / z {what} 20 mm true elongation (mm; frames)',
-                         ' / '.join(_num(part.get(a)) for a in 'xyz')
-                         + f' ({part.get("frames")})'])
+                         _xyz(part) + f' ({part.get("frames")})'])
     return rows
 
 
@@ -339,9 +343,9 @@ def replay_section(ev: dict[str, Any]) -> list[str]:
     rows = [
         ['frames, estimated, missing', f'{ev.get("frames")}, {ev.get("estimated")}, '
                                        f'{ev.get("missing")}'],
-        ['camera RMSE x / y / z (mm)', ' / '.join(_num(r.get(a)) for a in 'xyz')],
+        ['camera RMSE x / y / z (mm)', _xyz(r)],
         ['camera max error x / y / z, norm (mm)',
-         ' / '.join(_num(mx.get(a)) for a in 'xyz') + f', {_num(mx.get("norm"))}'],
+         _xyz(mx) + f', {_num(mx.get("norm"))}'],
         *_by_elongation_rows(ev.get('by_elongation') or {}),
         [f'camera z RMSE undisturbed (first {_num(ev.get("undisturbed_s"), "{:g}")} s) / '
          'disturbed (mm)', f'{_num(ev.get("z_rmse_mm_undisturbed"))} / '
@@ -380,14 +384,14 @@ def beyond_section(ev: dict[str, Any], faults: dict[str, dict[str, Any]]) -> lis
     r = pose.get('rmse_mm') or {}
     cov = unc.get('coverage_90') or {}
     rows = [['lid position RMSE x / y / z (mm), /estimate/pose',
-             ' / '.join(_num(r.get(a)) for a in 'xyz'), '<= 2.77 / 1.65 / 2.33'],
+             _xyz(r), '<= 2.77 / 1.65 / 2.33'],
             ['lid tilt RMSE (deg)', _num(pose.get('tilt_rmse_deg')), '<= 1'],
             ['layer centre 3-D RMSE, base up, the lid last (mm)',
              ' / '.join(_num(v) for v in shape.get('rmse_mm') or []), '<= 2 each'],
             ['layer tilt RMSE, base up (deg)',
              ' / '.join(_num(v) for v in shape.get('tilt_rmse_deg') or []), ''],
             ['90 % intervals holding the truth x / y / z',
-             ' / '.join(_num(cov.get(a), '{:.1%}') for a in 'xyz'), '85-95 %'],
+             _xyz(cov, '{:.1%}'), '85-95 %'],
             ['guard false alarms on the test run', _num(ood.get('false_alarm_rate'), '{:.2%}'),
              '<= 1 %']]
     for name, fe in faults.items():
@@ -399,7 +403,7 @@ def beyond_section(ev: dict[str, Any], faults: dict[str, dict[str, Any]]) -> lis
                      f'{_num(fo.get("detection_rate"), "{:.1%}")} of '
                      f'{fo.get("faulted_frames", "?")}; '
                      f'{_num(fo.get("false_alarm_rate"), "{:.2%}")}; '
-                     + ' / '.join(_num(fr.get(a)) for a in 'xyz'), 'flagged; <= 1 %'])
+                     + _xyz(fr), 'flagged; <= 1 %'])
     lines = ['## Beyond the paper', '',
              'The shape head, its calibrated intervals and the out-of-distribution guard on the '
              'same test run, and the guard on a lateral run of each simulator fault '
@@ -407,29 +411,30 @@ def beyond_section(ev: dict[str, Any], faults: dict[str, dict[str, Any]]) -> lis
     return lines + _table(['figure', 'this run', 'target'], rows)
 
 
-def seed_runs(run: Path) -> list[Path]:
-    """The evaluations of ``run`` and of the other seeds beside it (``seed*/eval.json``,
-    e.g. ``scripts/reproduce --seed N``) whose model has the shape head, in seed order."""
+def seed_runs(run: Path) -> list[tuple[Path, dict[str, Any]]]:
+    """(path, contents) of the evaluations of ``run`` and of the other seeds beside it
+    (``seed*/eval.json``, e.g. ``scripts/reproduce --seed N``) whose model has the shape head,
+    in seed order."""
     def key(p: Path) -> tuple[int, str]:
         digits = ''.join(c for c in p.parent.name if c.isdigit())
         return (int(digits) if digits else 0, p.parent.name)
     found = []
     for p in sorted({run / 'eval.json', *run.parent.glob('seed*/eval.json')}, key=key):
         try:
-            if p.is_file() and isinstance(json.loads(p.read_text()).get('pose'), dict):
-                found.append(p)
+            ev = json.loads(p.read_text()) if p.is_file() else None
         except (OSError, ValueError):
             continue
+        if isinstance(ev, dict) and isinstance(ev.get('pose'), dict):
+            found.append((p, ev))
     return found
 
 
-def seeds_section(evals: Sequence[Path]) -> list[str]:
+def seeds_section(evals: Sequence[tuple[Path, dict[str, Any]]]) -> list[str]:
     """The figures of the section above for every seed reproduced (nothing for fewer than 2)."""
     if len(evals) < 2:
         return []
     rows = []
-    for p in evals:
-        ev = json.loads(p.read_text())
+    for p, ev in evals:
         cam = ev.get('rmse_mm') or {}
         pose = ev.get('pose') or {}
         r = pose.get('rmse_mm') or {}
@@ -438,11 +443,10 @@ def seeds_section(evals: Sequence[Path]) -> list[str]:
         caught = ', '.join(f'{name} {_num((fe.get("ood") or {}).get("detection_rate"), "{:.0%}")}'
                            for name, fe in faults.items())
         rows.append([f'`{p.parent.name}`', str(ev.get('frames', '?')),
-                     ' / '.join(_num(cam.get(a)) for a in 'xyz'),
-                     ' / '.join(_num(r.get(a)) for a in 'xyz'),
+                     _xyz(cam), _xyz(r),
                      _num(pose.get('tilt_rmse_deg')),
                      ' / '.join(_num(v) for v in (ev.get('shape') or {}).get('rmse_mm') or []),
-                     ' / '.join(_num(cov.get(a), '{:.1%}') for a in 'xyz'),
+                     _xyz(cov, '{:.1%}'),
                      _num((ev.get('ood') or {}).get('false_alarm_rate'), '{:.2%}'),
                      caught or 'n/a'])
     return ['## Every seed reproduced', '',
@@ -481,7 +485,7 @@ def control_section(control: dict[str, Any]) -> list[str]:
         ['estimates recorded, of them without ground truth',
          f'{_num(control.get("estimated"), "{}")}, {_num(control.get("no_ground_truth"), "{}")}',
          '', ''],
-        ['camera RMSE x / y / z over the run (mm)', ' / '.join(_num(rmse.get(a)) for a in 'xyz'),
+        ['camera RMSE x / y / z over the run (mm)', _xyz(rmse),
          '', ''],
     ]
     return ['## Closed loop', '',
@@ -549,12 +553,13 @@ def render(inputs: Inputs, *, now: _dt.datetime | None = None) -> str:
              *replay_section(ev), '',
              *beyond_section(ev, _fault_evals(inputs.eval_json.parent)), '']
     seeds = seed_runs(inputs.eval_json.parent)
-    if len(seeds) >= 2:
-        lines += [*seeds_section(seeds), '']
+    section = seeds_section(seeds)
+    others = [p for p, _ in seeds if p != inputs.eval_json] if section else []
+    if section:
+        lines += [*section, '']
     lines += [*control_section(control)]
     if bench is not None and inputs.bench_json is not None:
         lines += ['', *speed_section(bench, inputs.bench_json)]
-    others = [p for p in seeds if p != inputs.eval_json] if len(seeds) >= 2 else []
     lines += ['', 'Inputs: ' + ', '.join(f'`{p}`' for p in (
         inputs.eval_json, inputs.train_txt, inputs.search_csv, inputs.control_json,
         inputs.bench_json, *others) if p is not None) + '.']
