@@ -108,7 +108,8 @@ class ElongationController:
         self._t_last: float | None = None
         self.integral_pa = 0.0
         self.last_output_pa: float | None = None
-        #: the setpoint that ``last_output_pa`` was computed for (None: a vent, or none yet)
+        #: the setpoint that ``last_output_pa`` was computed for (None: a vent, or no output
+        #: yet; always None while ``last_output_pa`` is)
         self._output_for: float | None = None
         self.stale = False
         self._slope = Slope(1.0)
@@ -212,7 +213,7 @@ class ElongationController:
         self._t_last = t
         if self.z_setpoint is None:
             return None
-        if self.last_output_pa is None or self._output_for != self.z_setpoint:
+        if self._output_for != self.z_setpoint:     # none yet, a vent, or a new setpoint
             ff = static_feedforward(self.p.ff_z_m, self.p.ff_p_pa, self.z_setpoint)
             return min(max(ff + self.integral_pa, self.p.p_min_pa), self.p.p_max_pa)
         return self.last_output_pa
