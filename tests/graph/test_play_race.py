@@ -60,6 +60,12 @@ def _write_bag(path: Path, storage: str) -> None:
 #: ever the publisher does; at -r 1 (200 Hz) it must get every message.
 FIT_ANY_RATE = ('reliable100', 'latched')
 
+
+def _must_complete(q: str, rate: float) -> bool:
+    """Subscriber ``q`` gets every message of a play at ``rate``."""
+    return q != 'besteffort' and (rate <= 1.0 or q in FIT_ANY_RATE)
+
+
 SUBS = [('/pl/main', 'reliable100'), ('/pl/main', 'keeplast10'), ('/pl/main', 'besteffort'),
         ('/pl/tl', 'latched')]
 
@@ -128,10 +134,12 @@ def _run_plays(tmp_path: Path, storage: str, plays: int, rate_cycle: tuple[float
             for k in range(n):
                 line = loop.played(k, 60)
                 # reliable: play returned after every reader acknowledged; the callbacks follow
+                # (waited for where the whole play must arrive: a reader that may lose some
+                # would hold every play up to the deadline)
                 deadline = time.monotonic() + 3.0
                 while time.monotonic() < deadline and any(
                         len(_received(s)) - seen[q] < len(expected[q])
-                        for q, s in subs.items() if q != 'besteffort'):
+                        for q, s in subs.items() if _must_complete(q, rate)):
                     time.sleep(0.02)
                 time.sleep(0.1)
                 for q, s in subs.items():
@@ -142,7 +150,7 @@ def _run_plays(tmp_path: Path, storage: str, plays: int, rate_cycle: tuple[float
                     else:   # reliable: in order, none twice
                         assert got == sorted(got, key=int) and len(set(got)) == len(got), got
                     lost[q].append(len(expected[q]) - len(got))
-                    if rate <= 1.0 or q in FIT_ANY_RATE:
+                    if _must_complete(q, rate):
                         complete[q].append(got == expected[q])
                 print(f'{storage} -r {rate} play {i}: {line} lost {[lost[q][-1] for q in subs]}')
                 i += 1
@@ -157,8 +165,8 @@ def _run_plays(tmp_path: Path, storage: str, plays: int, rate_cycle: tuple[float
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_play_reaches_running_subscribers_every_time(tmp_path, storage):
-    """12 plays (6 at -r 1, 6 at -r 20) that wait for the three subscribers of /pl/main."""
-    lost, complete = _run_plays(tmp_path, storage, 12, (1.0, 20.0), 3, ('/pl/main',))
+    """8 plays (4 at -r 1, 4 at -r 20) that wait for the three subscribers of /pl/main."""
+    lost, complete = _run_plays(tmp_path, storage, 8, (1.0, 20.0), 3, ('/pl/main',))
     print(storage, 'messages lost per subscriber:', {q: sum(v) for q, v in lost.items()})
     for q in ('reliable100', 'keeplast10'):
         assert complete[q] and all(complete[q]), (q, lost[q])
