@@ -30,6 +30,21 @@ def _rmse(a: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(a)))) if len(a) else math.nan
 
 
+def _mean(a: np.ndarray) -> float:
+    return float(np.mean(a)) if len(a) else math.nan
+
+
+def _ptp(a: np.ndarray) -> float:
+    return float(np.ptp(a)) if len(a) else math.nan
+
+
+def _max(values) -> float:
+    """The largest of ``values`` that is a number; NaN if none is (a step whose window holds
+    no sample has no figure, and does not hide the others')."""
+    finite = [v for v in values if not math.isnan(v)]
+    return max(finite) if finite else math.nan
+
+
 def setpoint_steps(t_sp: np.ndarray, z_sp: np.ndarray, t_end: float,
                    tol_m: float = 1e-6) -> list[tuple[float, float, float]]:
     """Distinct steps [(start s, end s, z m)] of a (republished) setpoint stream."""
@@ -67,8 +82,7 @@ def control_metrics(t_sp: Sequence[float], z_sp: Sequence[float],
         inside = (te >= tt[0]) & (te <= tt[-1])
         zt_at_e = np.interp(te[inside], tt, zt)
         out['z_rmse_camera_vs_mocap_mm'] = _rmse(ze[inside] - zt_at_e) * 1000
-        out['z_bias_camera_vs_mocap_mm'] = float(np.mean(ze[inside] - zt_at_e)) * 1000 \
-            if inside.any() else math.nan
+        out['z_bias_camera_vs_mocap_mm'] = _mean(ze[inside] - zt_at_e) * 1000
     else:
         out['z_rmse_camera_vs_mocap_mm'] = math.nan
     t_end = float(tt[-1]) if len(tt) else 0.0
@@ -106,12 +120,11 @@ def control_metrics(t_sp: Sequence[float], z_sp: Sequence[float],
                'step_mm': size * 1000, 'overshoot_mm': overshoot,
                'overshoot_pct': 100 * overshoot / abs(size * 1000) if size else math.nan,
                'settling_time_s': settle, 'settled_rmse_mm': _rmse(err[sk]) * 1000,
-               'settled_mean_error_mm': float(np.mean(err[sk])) * 1000,
-               'settled_p2p_mm': float(np.ptp(zk[sk])) * 1000}
+               'settled_mean_error_mm': _mean(err[sk]) * 1000,
+               'settled_p2p_mm': _ptp(zk[sk]) * 1000}
         if len(te):
             se = (te >= t0 + (1.0 - settled_frac) * (t1 - t0)) & (te < t1)
-            row['settled_p2p_camera_mm'] = float(np.ptp(ze[se])) * 1000 if se.any() \
-                else math.nan
+            row['settled_p2p_camera_mm'] = _ptp(ze[se]) * 1000
             # the controller's own error: its feedback (camera) against the setpoint
             row['settled_rmse_camera_mm'] = _rmse(ze[se] - z) * 1000
             settled_cam.append(ze[se] - z)
@@ -122,13 +135,13 @@ def control_metrics(t_sp: Sequence[float], z_sp: Sequence[float],
     out['settled_rmse_mm'] = _rmse(pooled) * 1000
     out['settled_rmse_camera_mm'] = (_rmse(np.concatenate(settled_cam)) * 1000
                                      if settled_cam else math.nan)
-    out['max_settled_rmse_mm'] = max((r['settled_rmse_mm'] for r in rows), default=math.nan)
-    out['max_overshoot_mm'] = max((r['overshoot_mm'] for r in rows), default=math.nan)
+    out['max_settled_rmse_mm'] = _max(r['settled_rmse_mm'] for r in rows)
+    out['max_overshoot_mm'] = _max(r['overshoot_mm'] for r in rows)
     settles = [r['settling_time_s'] for r in rows]
     out['max_settling_time_s'] = (math.nan if any(math.isnan(s) for s in settles)
                                   else max(settles, default=math.nan))
     near = [r for r in rows if abs(r['z_mm'] - osc_z_mm) <= 5.0]
-    out['osc_p2p_50mm_mm'] = max((r['settled_p2p_mm'] for r in near), default=math.nan)
+    out['osc_p2p_50mm_mm'] = _max(r['settled_p2p_mm'] for r in near)
     p = np.asarray(p_gauge_pa, float)
     out['max_pressure_gauge_pa'] = float(np.max(p)) if len(p) else math.nan
     return out
