@@ -135,8 +135,12 @@ def test_fast_acks_profile_only_when_the_user_has_none(monkeypatch):
     import xml.etree.ElementTree as ET
 
     from inflasense_bag.player import use_fast_acks
-    monkeypatch.delenv('FASTRTPS_DEFAULT_PROFILES_FILE', raising=False)
-    monkeypatch.delenv('FASTDDS_DEFAULT_PROFILES_FILE', raising=False)
+    before = {v: os.environ.get(v) for v in ('FASTRTPS_DEFAULT_PROFILES_FILE',
+                                             'FASTDDS_DEFAULT_PROFILES_FILE')}
+    # set (empty: no profiles file), not deleted: monkeypatch then removes what use_fast_acks
+    # writes, and later tests' processes do not inherit a path to a file this test deletes
+    monkeypatch.setenv('FASTRTPS_DEFAULT_PROFILES_FILE', '')
+    monkeypatch.setenv('FASTDDS_DEFAULT_PROFILES_FILE', '')
     monkeypatch.delenv('RMW_IMPLEMENTATION', raising=False)
     assert use_fast_acks()
     path = os.environ['FASTRTPS_DEFAULT_PROFILES_FILE']
@@ -147,3 +151,6 @@ def test_fast_acks_profile_only_when_the_user_has_none(monkeypatch):
     assert not use_fast_acks()
     assert os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] == '/users/own.xml'
     os.unlink(path)
+    monkeypatch.undo()          # what the tests after this one see
+    assert {v: os.environ.get(v) for v in before} == before
+
