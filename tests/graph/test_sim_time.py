@@ -113,16 +113,27 @@ def test_a_loaded_machine_records_the_same_run(two_runs):
     assert 'real-time factor' in loaded_out
 
 
-def test_realtime_runs_on_the_wall_clock(model_path, tmp_path):
+def test_realtime_runs_on_the_wall_clock(model_path, tmp_path, procs, probe):
+    from geometry_msgs.msg import PointStamped
+
+    from inflasense_common.contract import qos
+    probe.subscribe('/estimate/position', PointStamped, qos('/estimate/position'))
     t0 = time.time_ns()
-    # 15 s of wall time: the nodes start within it (the estimator's imports take seconds)
-    launch(tmp_path / 'rt', model_path, '--realtime', duration_s=15.0)
-    msgs = messages(tmp_path / 'rt')
+    bag = tmp_path / 'rt'
+    run = procs.cli('launch', 'sim', '--realtime', '--record', str(bag),
+                    '-p', f'estimator_node.model_path:={model_path}')
+    # the nodes start within seconds, or tens of seconds on a loaded machine: run until the
+    # estimates flow, then stop as a user would (Ctrl-C)
+    wait_until(lambda: probe.count('/estimate/position') >= 20 or run.popen.poll() is not None,
+               120, 'estimates from the launch on the wall clock')
+    assert run.stop(timeout=40) == 0, run.output[-4000:]
+    assert 'every process stopped cleanly' in run.output, run.output[-3000:]
+    msgs = messages(bag)
     est = stamps(msgs['/estimate/position'])
-    assert len(est) > 10
+    assert len(est) >= 20
     assert all(t0 < t < time.time_ns() for t in est)     # capture times on the wall clock
     # evaluate takes a recording of either kind
-    r = run_cli('evaluate', str(tmp_path / 'rt'), '--json', str(tmp_path / 'rt.json'))
+    r = run_cli('evaluate', str(bag), '--json', str(tmp_path / 'rt.json'))
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / 'rt.json').read_text())['estimated'] == len(est)
 
