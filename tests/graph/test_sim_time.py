@@ -124,13 +124,13 @@ def test_realtime_runs_on_the_wall_clock(model_path, tmp_path, procs, probe):
                     '-p', f'estimator_node.model_path:={model_path}')
     # the nodes start within seconds, or tens of seconds on a loaded machine: run until the
     # estimates flow, then stop as a user would (Ctrl-C)
-    wait_until(lambda: probe.count('/estimate/position') >= 20 or run.popen.poll() is not None,
+    wait_until(lambda: probe.count('/estimate/position') >= 30 or run.popen.poll() is not None,
                120, 'estimates from the launch on the wall clock')
     assert run.stop(timeout=40) == 0, run.output[-4000:]
     assert 'every process stopped cleanly' in run.output, run.output[-3000:]
     msgs = messages(bag)
     est = stamps(msgs['/estimate/position'])
-    assert len(est) >= 20
+    assert len(est) >= 20           # the recorder may have matched the estimator after the probe
     assert all(t0 < t < time.time_ns() for t in est)     # capture times on the wall clock
     # evaluate takes a recording of either kind
     r = run_cli('evaluate', str(bag), '--json', str(tmp_path / 'rt.json'))

@@ -27,7 +27,8 @@ EVAL = {
 CONTROL = {
     'bag': 'bags/reproduce/control_20260101_120000', 'undisturbed_s': None,
     'control': {'z_rmse_camera_vs_mocap_mm': 0.571, 'z_bias_camera_vs_mocap_mm': -0.43,
-                'n_steps': 7, 'settled_rmse_mm': 0.585, 'settled_rmse_camera_mm': 0.437,
+                'n_steps': 7, 'n_steps_without_settled': 0, 'settled_rmse_mm': 0.585,
+                'settled_rmse_camera_mm': 0.437,
                 'max_settled_rmse_mm': 0.94, 'max_overshoot_mm': 1.08,
                 'max_settling_time_s': 5.2, 'osc_p2p_50mm_mm': 0.344,
                 'max_pressure_gauge_pa': 291.5, 'truth_topic': '/mocap/pose',
@@ -118,6 +119,7 @@ def test_defaults_write_the_tables_in_order_and_the_stamp(demo_dir: Path) -> Non
     assert '| fit of 3 SVRs (s wall / s CPU) | 1.9 / 2.5 |' in text
     assert '| y | 0.96 | 112.5 | 0.06 | 777 |' in text
     assert '| oscillation at the 50 mm step, peak to peak (mm) | 0.34 | < 1.0 | yes |' in text
+    assert '| steps without a settled sample | 0 | 0 | yes |' in text
     assert '| highest pressure, plant (gauge Pa) | 296 | < 400 | yes |' in text
     assert '| features, 640x480, one thread (ms) | 2.7 | <= 5 | yes |' in text
     assert '| speed-up over that reference | 2.85 | >= 2.5 | yes |' in text

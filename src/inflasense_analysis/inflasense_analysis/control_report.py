@@ -15,7 +15,7 @@ Definitions (per step of the setpoint; a step lasts until the next one):
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -38,9 +38,10 @@ def _ptp(a: np.ndarray) -> float:
     return float(np.ptp(a)) if len(a) else math.nan
 
 
-def _max(values) -> float:
+def _max(values: Iterable[float]) -> float:
     """The largest of ``values`` that is a number; NaN if none is (a step whose window holds
-    no sample has no figure, and does not hide the others')."""
+    no sample has no figure, and does not hide the others': ``n_steps_without_settled``
+    counts such steps)."""
     finite = [v for v in values if not math.isnan(v)]
     return max(finite) if finite else math.nan
 
@@ -71,6 +72,8 @@ def control_metrics(t_sp: Sequence[float], z_sp: Sequence[float],
         ``max_settling_time_s``,
         ``osc_p2p_50mm_mm`` (the step nearest ``osc_z_mm``, within 5 mm; max over such steps),
         ``max_pressure_gauge_pa``, ``n_steps`` and ``steps`` (a list of per-step dicts).
+        A step whose settled window holds no ground-truth sample has NaN settled figures; the
+        maxima leave it out, and ``n_steps_without_settled`` counts such steps.
     """
     ts, zs = np.asarray(t_sp, float), np.asarray(z_sp, float)
     tt, zt = np.asarray(t_truth, float), np.asarray(z_truth, float)
@@ -85,6 +88,7 @@ def control_metrics(t_sp: Sequence[float], z_sp: Sequence[float],
         out['z_bias_camera_vs_mocap_mm'] = _mean(ze[inside] - zt_at_e) * 1000
     else:
         out['z_rmse_camera_vs_mocap_mm'] = math.nan
+        out['z_bias_camera_vs_mocap_mm'] = math.nan
     t_end = float(tt[-1]) if len(tt) else 0.0
     # a republished setpoint stream that stops marks the end of the run (the shutdown that
     # follows, valves vented, is not part of the last step)
@@ -131,6 +135,7 @@ def control_metrics(t_sp: Sequence[float], z_sp: Sequence[float],
         rows.append(row)
     out['steps'] = rows
     out['n_steps'] = len(rows)
+    out['n_steps_without_settled'] = sum(math.isnan(r['settled_rmse_mm']) for r in rows)
     pooled = np.concatenate(settled_err) if settled_err else np.zeros(0)
     out['settled_rmse_mm'] = _rmse(pooled) * 1000
     out['settled_rmse_camera_mm'] = (_rmse(np.concatenate(settled_cam)) * 1000

@@ -88,24 +88,36 @@ def test_never_settling_step_reports_nan():
 
 
 def test_a_step_without_samples_in_its_settled_window_has_no_settled_figures():
-    # ground truth and camera stop for the last 40 % of the 60 mm step (16-20 s): its settled
+    # ground truth and camera stop for the last 40 % of the first step (6-10 s): its settled
     # window (the last 40 % of the step) holds no sample, the step itself still has hundreds
     t_sp, z_sp, t, z, te, ze = _signals(osc_mm=2.0)
-    keep = ~((t >= 16.0) & (t < 20.0))
-    keep_e = ~((te >= 16.0) & (te < 20.0))
+    keep = ~((t >= 6.0) & (t < 10.0))
+    keep_e = ~((te >= 6.0) & (te < 10.0))
     m = control_metrics(t_sp, z_sp, t[keep], z[keep], te[keep_e], ze[keep_e])
-    s1 = m['steps'][1]
+    s0 = m['steps'][0]
     for key in ('settled_rmse_mm', 'settled_mean_error_mm', 'settled_p2p_mm',
                 'settled_p2p_camera_mm', 'settled_rmse_camera_mm'):
-        assert math.isnan(s1[key]), key
-    assert s1['overshoot_mm'] > 3.0                    # the rest of the step is still measured
-    assert m['n_steps'] == 3
-    # the other steps' figures are not hidden by the empty one, wherever it sits in the list
-    assert m['max_settled_rmse_mm'] == pytest.approx(m['steps'][2]['settled_rmse_mm'])
+        assert math.isnan(s0[key]), key
+    assert m['n_steps'] == 3 and m['n_steps_without_settled'] == 1
+    assert m['steps'][1]['overshoot_mm'] > 3.0
+    # the first step's NaN does not hide the other steps' figures
+    s1, s2 = m['steps'][1], m['steps'][2]
+    assert m['max_settled_rmse_mm'] == pytest.approx(max(s1['settled_rmse_mm'],
+                                                         s2['settled_rmse_mm']))
+    assert not math.isnan(m['max_overshoot_mm'])
     assert m['osc_p2p_50mm_mm'] == pytest.approx(2.0, rel=0.02)
     assert m['settled_rmse_mm'] == pytest.approx(
-        math.sqrt((m['steps'][0]['settled_rmse_mm'] ** 2 * 800
-                   + m['steps'][2]['settled_rmse_mm'] ** 2 * 800) / 1600), rel=0.01)
+        math.sqrt((s1['settled_rmse_mm'] ** 2 + s2['settled_rmse_mm'] ** 2) / 2), rel=0.01)
+    m_all = control_metrics(t_sp, z_sp, t, z, te, ze)
+    assert m_all['n_steps_without_settled'] == 0
+
+
+def test_the_maxima_skip_a_missing_figure_wherever_it_is():
+    from inflasense_analysis.control_report import _max
+    assert _max([math.nan, 1.0, 0.5]) == 1.0
+    assert _max([0.5, math.nan, 1.0]) == 1.0
+    assert math.isnan(_max([math.nan, math.nan]))
+    assert math.isnan(_max([]))
 
 
 def test_report_from_a_bag_with_figure(tmp_path):

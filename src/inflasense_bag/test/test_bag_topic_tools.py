@@ -153,4 +153,3 @@ def test_fast_acks_profile_only_when_the_user_has_none(monkeypatch):
     os.unlink(path)
     monkeypatch.undo()          # what the tests after this one see
     assert {v: os.environ.get(v) for v in before} == before
-

@@ -482,6 +482,10 @@ def control_section(control: dict[str, Any]) -> list[str]:
          _num(c.get('max_sim_pressure_gauge_pa'), '{:.0f}'), '< 400',
          _ok(c.get('max_sim_pressure_gauge_pa'), lambda v: v < 400)],
         ['steps', _num(c.get('n_steps'), '{}'), '', ''],
+        # a step without ground truth in its settled window has no settled figures: the
+        # figures above leave it out
+        ['steps without a settled sample', _num(c.get('n_steps_without_settled'), '{}'), '0',
+         _ok(c.get('n_steps_without_settled'), lambda v: v == 0)],
         ['estimates recorded, of them without ground truth',
          f'{_num(control.get("estimated"), "{}")}, {_num(control.get("no_ground_truth"), "{}")}',
          '', ''],
