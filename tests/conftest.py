@@ -93,6 +93,19 @@ class Proc:
         self._t.join(2)
         return self.popen.returncode
 
+    def ended_cleanly(self) -> bool:
+        """Whether it exited cleanly: status 0, or status and report of ``run_node``'s teardown
+        watchdog (the node had stopped and closed; the middleware's teardown overran)."""
+        from inflasense_common.node_main import TeardownReport
+        rc = self.popen.poll()
+        if rc == 0:
+            return True
+        self._t.join(2)     # its output to the end
+        report = TeardownReport()
+        for line in self.lines:
+            report.feed(line)
+        return report.cut_short(rc)
+
 
 @pytest.fixture
 def procs():

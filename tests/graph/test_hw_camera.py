@@ -69,7 +69,8 @@ def test_looping_file_arrives_in_order_with_capture_stamps(procs, probe, tmp_pat
     lo, hi = stamp_ns(msgs[0]), stamp_ns(msgs[-1])
     inside = {stamp_ns(m) for m in info if lo <= stamp_ns(m) <= hi}
     assert inside and inside <= {stamp_ns(m) for m in msgs}          # the images' headers
-    assert node.stop() == 0
+    node.stop()
+    assert node.ended_cleanly(), node.output[-2000:]
 
 
 def test_file_end_is_clean(procs, probe, tmp_path):
@@ -89,4 +90,5 @@ def test_file_end_is_clean(procs, probe, tmp_path):
     wait_until(lambda: probe.count('/diagnostics') >= 3, 10, 'more diagnostics')
     cpu = proc.cpu_percent(None)
     assert node.popen.poll() is None and cpu < 50.0, cpu
-    assert node.stop() == 0
+    node.stop()
+    assert node.ended_cleanly(), node.output[-2000:]

@@ -52,4 +52,5 @@ def test_mocap_node_on_vicon(procs, probe, tmp_path):
                'connected False')
     write_scenario(scen, up=True, rate_hz=200, bodies={'inflasense': BODY_MM})
     wait_until(lambda: probe.count('/mocap/pose') > n + 50, 30, 'poses after the Vicon is back')
-    assert node.stop() == 0
+    node.stop()
+    assert node.ended_cleanly(), node.output[-2000:]

@@ -49,7 +49,7 @@ def test_pressure_node_on_labjack(procs, probe, tmp_path):
     wait_until(lambda: probe.messages('/pressure/measured')[-1].fluid_pressure
                == pytest.approx(OFFSET_PA + GAIN * 0.3), 30, 'pressure after the T7 is back')
 
-    rc = node.stop()
-    assert rc == 0, node.output[-3000:]
+    node.stop()
+    assert node.ended_cleanly(), node.output[-3000:]
     final = read_json(st)['duty']
     assert final['0'] == 0.0 and final['2'] == 1.0          # inlet closed, outlet venting

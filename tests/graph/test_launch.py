@@ -88,7 +88,8 @@ def test_launch_respawns_a_killed_node_and_stops_cleanly(tmp_path, env, procs, p
     descendants |= {c.pid for c in psutil.Process(p.popen.pid).children(recursive=True)}
     p.signal(signal.SIGINT)
     assert p.popen.wait(30) == 0, p.output[-2000:]
-    assert '[launch] done (received SIGINT): every process stopped cleanly' in p.lines
+    assert any(ln.startswith('[launch] done (received SIGINT): every process stopped cleanly')
+               for ln in p.lines), p.output[-2000:]
     for pid in descendants:
         wait_until(lambda pid=pid: gone(pid), 10, f'launched process {pid} to be gone')
 
@@ -106,6 +107,28 @@ def test_a_crashing_node_fails_the_launch_and_is_named(tmp_path, env, procs):
     assert '[launch] shutting down (talker_c failed)' in p.lines
     pids = started(p.output, 'talker_a') + started(p.output, 'talker_b')
     assert pids and all(gone(pid) for pid in pids)
+
+
+def test_a_teardown_cut_short_by_its_watchdog_warns_and_the_launch_exits_0(tmp_path, env, procs):
+    """talker_c's destroy_node never returns, as a middleware teardown that hangs: run_node's
+    watchdog prints the stacks and ends it; the launch names it in a warning, not a failure."""
+    profile = talkers(tmp_path, '  - {name: talker_c, module: launch_talker}\n',
+                      'talker_c:\n  ros__parameters:\n    topic: /launch_test/c\n'
+                      '    hang_in_teardown: true\n')
+    p = procs.cli('launch', '--profile-file', str(profile), env=env)
+    for name in ('talker_a', 'talker_b', 'talker_c'):
+        p.wait_for_output(f'[{name}] talker {name} up on /launch_test/', START_S)
+    p.signal(signal.SIGINT)
+    assert p.popen.wait(30) == 0, p.output[-3000:]
+    assert '[talker_c] talker talker_c hangs in destroy_node' in p.lines
+    assert '[talker_c] Timeout (0:00:04)!' in p.lines
+    assert any(ln.startswith('[talker_c] ') and ln.endswith(' in destroy_node') for ln in p.lines)
+    assert ('[launch] warning: talker_c: its middleware teardown (rclpy destroy_node, context '
+            'shutdown) overran and its watchdog cut it short (stacks above); the node had '
+            'stopped and closed') in p.lines
+    assert ('[launch] done (received SIGINT): every process stopped cleanly (the middleware '
+            'teardown of talker_c cut short by its watchdog: a warning above)') in p.lines
+    assert 'talker_a' not in ' '.join(ln for ln in p.lines if 'warning' in ln)
 
 
 def test_record_keeps_the_bag_of_the_whole_run(tmp_path, env, procs, probe):

@@ -34,4 +34,5 @@ def test_sim_collect_publishes_the_sensor_topics_and_stops_cleanly(procs, probe)
     assert not re.search(r'\[launch\] \S+ (exited|finished)', p.output), p.output[-3000:]
     p.signal(signal.SIGINT)
     assert p.popen.wait(30) == 0, p.output[-3000:]
-    assert '[launch] done (received SIGINT): every process stopped cleanly' in p.lines
+    assert any(ln.startswith('[launch] done (received SIGINT): every process stopped cleanly')
+               for ln in p.lines), p.output[-3000:]

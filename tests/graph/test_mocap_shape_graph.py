@@ -62,4 +62,5 @@ def test_mocap_node_publishes_the_layers_of_the_shape_subjects(procs, probe, tmp
     assert all(math.isfinite(last.poses[i].position.z) for i in (0, 2, 3))
     wait_until(lambda: int(diag(probe, 'mocap_node').get('layers_occluded', 0)) > 10, 20,
                f'occluded layers counted: {diag(probe, "mocap_node")}')
-    assert node.stop() == 0
+    node.stop()
+    assert node.ended_cleanly(), node.output[-2000:]

@@ -160,7 +160,7 @@ def test_shutdown_leaves_the_valves_safe(procs, probe, sig):
     wait_until(lambda: any(d[0] > 0.0 for d in _duties(probe)[-20:]), 30, 'the inlet to work')
     pn.signal(sig)
     wait_until(lambda: pn.popen.poll() is not None, 15, 'pressure_node to exit')
-    assert pn.popen.returncode == 0, pn.output[-2000:]
+    assert pn.ended_cleanly(), pn.output[-2000:]
     # the stream has gone quiet (no message in flight any more)
     wait_until(lambda: time.monotonic() - probe.received['/valves/duty'][-1][0] > 0.3, 5,
                'the duty stream to end')

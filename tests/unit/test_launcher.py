@@ -325,3 +325,57 @@ def test_python_interrupted_by_the_stop_itself_is_a_clean_stop():
         assert out.returncode == 1 and out.stop_signal == 'SIGINT'
         assert result.ok is ok, (out.failure, cap.log_lines)
         assert bool(out.failure) is not ok
+
+
+def watchdog_report(*, frame: str = 'in _teardown', status: int = 1, on_sigint: bool = True
+                    ) -> tuple[str, ...]:
+    """A child that ends as ``run_node``'s teardown watchdog ends a node (faulthandler's report
+    on stderr, then ``status``): on SIGINT, or by itself after 'ready'."""
+    report = ['Timeout (0:00:04)!', 'Thread 0x00007f3ef5bca540 (most recent call first):',
+              '  File "/x/site-packages/rclpy/node.py", line 1965 in destroy_node',
+              f'  File "/x/inflasense_common/node_main.py", line 199 {frame}']
+    return script(f'''
+        import os, signal, sys, time
+        def end(*_):
+            sys.stderr.write({chr(10).join(report) + chr(10)!r})
+            sys.stderr.flush()
+            os._exit({status})
+        signal.signal(signal.SIGINT, end)
+        print('ready', flush=True)
+        if not {on_sigint!r}:
+            end()
+        time.sleep(60)
+    ''')
+
+
+@pytest.mark.parametrize('frame, status, cut', [
+    ('in _teardown', 1, True),          # the watchdog's report and status
+    ('in _teardown', 3, False),         # the report, but another status: a failure
+    ('in spin_once', 1, False),         # another faulthandler dump: a failure
+])
+def test_a_teardown_cut_short_by_its_watchdog_is_a_warning_not_a_failure(frame, status, cut):
+    cap = Capture()
+    cap.stop_when_ready = {'node'}
+    result = cap.make([ProcessSpec('node', watchdog_report(frame=frame, status=status))]).run(30)
+    out = result.outcomes['node']
+    assert out.returncode == status and out.stop_signal == 'SIGINT'
+    assert out.teardown_cut_short is cut
+    assert result.ok is cut, (out.failure, cap.log_lines)
+    warned = [m for m in cap.log_lines if m.startswith('warning: node: its middleware teardown')]
+    assert len(warned) == (1 if cut else 0), cap.log_lines
+    if not cut:
+        assert out.failure == f'exited with status {status} while stopping'
+
+
+def test_a_node_that_ends_by_itself_with_its_teardown_cut_short_has_finished():
+    """sim_node ends a lockstep launch by itself: a watchdog's end of its teardown still ends
+    the launch as a finish, with the warning."""
+    cap = Capture()
+    specs = [ProcessSpec('sleeper', SLEEPER),
+             ProcessSpec('ender', watchdog_report(on_sigint=False), ends_launch=True)]
+    result = cap.make(specs).run(60)
+    assert result.ok, (result.failures, cap.log_lines)
+    assert result.reason == 'ender finished'
+    assert result.outcomes['ender'].teardown_cut_short
+    assert 'ender finished (status 1)' in cap.log_lines
+    assert any(m.startswith('warning: ender: its middleware teardown') for m in cap.log_lines)

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import IO, TextIO
 
 from inflasense_common.errors import InflasenseError
+from inflasense_common.node_main import TEARDOWN_TIMEOUT_STATUS, TeardownReport
 from inflasense_common.process import hold_stop_signals_preexec, pdeathsig_preexec
 
 __all__ = ['LaunchError', 'LaunchResult', 'Launcher', 'Outcome', 'ProcessSpec', 'Timeouts',
@@ -45,6 +46,8 @@ CLEAN_STOP_CODES = frozenset({0, -signal.SIGINT, -signal.SIGTERM,
 PYTHON_INTERRUPTED = 'KeyboardInterrupt'
 
 _POLL_S = 0.02
+#: how long the output of an exited child whose status is its teardown watchdog's is still read
+_READERS_AFTER_EXIT_S = 2.0
 
 
 class LaunchError(InflasenseError):
@@ -107,6 +110,8 @@ class Outcome:
         failure: why it counts as failed ('' if it did not).
         stop_signal: the signal that finally stopped it during shutdown ('' if it had exited).
         last_line: the last non-empty line it printed (its error message, often).
+        teardown_cut_short: its last run ended by its teardown watchdog (``run_node``'s): the
+            node had stopped, the middleware's teardown overran; a warning, not a failure.
     """
 
     name: str
@@ -116,6 +121,7 @@ class Outcome:
     failure: str = ''
     stop_signal: str = ''
     last_line: str = ''
+    teardown_cut_short: bool = False
 
 
 @dataclass(frozen=True)
@@ -160,6 +166,8 @@ class _Child:
         self.quick_failures = 0
         self.done = False  # exited for good (or never to be started again)
         self.tail: collections.deque[str] = collections.deque(maxlen=5)
+        self.teardown = TeardownReport()  # of its current run
+        self.teardown_cut_short = False
 
     @property
     def running(self) -> bool:
@@ -173,7 +181,7 @@ class _Child:
     def outcome(self) -> Outcome:
         last = self.last_line
         return Outcome(self.spec.name, len(self.pids), tuple(self.pids), self.returncode,
-                       self.failure, self.stop_signal, last)
+                       self.failure, self.stop_signal, last, self.teardown_cut_short)
 
 
 LineSink = Callable[[str, str, str], None]
@@ -236,6 +244,7 @@ class Launcher:
             for raw in iter(pipe.readline, b''):
                 line = raw.decode('utf-8', errors='replace').rstrip('\r\n')
                 child.tail.append(line)
+                child.teardown.feed(line)
                 self._sink(child.spec.name, stream, line)
 
     # -- control --------------------------------------------------------------------------
@@ -331,6 +340,8 @@ class Launcher:
         child.started_at = time.monotonic()
         child.pids.append(popen.pid)
         child.returncode = None
+        child.teardown = TeardownReport()
+        child.teardown_cut_short = False
         child.readers = []
         for pipe, stream in ((popen.stdout, 'stdout'), (popen.stderr, 'stderr')):
             assert pipe is not None
@@ -372,6 +383,8 @@ class Launcher:
     def _on_exit(self, child: _Child, rc: int, now: float) -> None:
         spec = child.spec
         status = _describe_status(rc)
+        if self._cut_short(child, rc):
+            rc = 0
         if spec.respawn and rc in spec.final_codes:
             self._fail(child, f'exited with {status}: not respawned (it cannot mend by itself)')
             return
@@ -389,7 +402,7 @@ class Launcher:
             return
         if rc == 0:
             child.done = True
-            self._log(f'{spec.name} finished (status 0)')
+            self._log(f'{spec.name} finished ({status})')
             if spec.ends_launch:
                 self.request_stop(f'{spec.name} finished')
             return
@@ -416,6 +429,20 @@ class Launcher:
         ``KeyboardInterrupt``), not a failure of the child's own."""
         return (rc == 1 and child.stop_signal == 'SIGINT'
                 and child.last_line == PYTHON_INTERRUPTED)
+
+    def _cut_short(self, child: _Child, rc: int) -> bool:
+        """Whether status ``rc`` is the child's teardown watchdog (logged as a warning): its
+        node had stopped and closed, the middleware's teardown overran and was cut short."""
+        if rc == TEARDOWN_TIMEOUT_STATUS:
+            for t in child.readers:     # its report is read to the end before it is judged
+                t.join(_READERS_AFTER_EXIT_S)
+        if not child.teardown.cut_short(rc):
+            return False
+        child.teardown_cut_short = True
+        self._log(f'warning: {child.spec.name}: its middleware teardown (rclpy destroy_node, '
+                  f'context shutdown) overran and its watchdog cut it short (stacks above); '
+                  f'the node had stopped and closed')
+        return True
 
     def _signal_group(self, child: _Child, sig: int) -> None:
         if child.popen is None:
@@ -459,7 +486,8 @@ class Launcher:
             elif c.stop_signal == 'SIGKILL':
                 c.failure = 'did not stop on SIGINT nor SIGTERM: killed'
                 self._log(f'{c.spec.name} {c.failure}')
-            elif rc not in CLEAN_STOP_CODES and not self._interrupted(c, rc):
+            elif (rc not in CLEAN_STOP_CODES and not self._interrupted(c, rc)
+                  and not self._cut_short(c, rc)):
                 c.failure = f'exited with {_describe_status(rc)} while stopping'
                 self._log(f'{c.spec.name} {c.failure}{self._last_words(c)}')
             elif c.stop_signal == 'SIGTERM':

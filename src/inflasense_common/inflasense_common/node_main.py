@@ -9,10 +9,13 @@ The middleware's part of the teardown (``destroy_node``, the context's shutdown)
 watchdog: should it block (it holds the GIL, so no Python thread could act), the interpreter's
 C-level ``faulthandler`` prints every thread's stack and ends the process with status 1 after
 ``TEARDOWN_TIMEOUT_S``, before a launcher's escalation: a named failure instead of a silent
-hang that only SIGKILL ends.
+hang that only SIGKILL ends. By then the node has stopped and closed (its safe state, its files),
+so what was cut short is the middleware's bookkeeping; :class:`TeardownReport` recognises the
+report in the process's output, and ``inflasense launch`` logs it as a warning, not a failure.
 """
 from __future__ import annotations
 
+import re
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -23,6 +26,37 @@ from .ros_env import apply_localhost_default
 #: the longest the middleware's teardown of a node may take (s) before the process ends
 #: itself (under the launcher's 5 s to SIGTERM)
 TEARDOWN_TIMEOUT_S = 4.0
+#: the exit status of a process whose teardown watchdog fired (``faulthandler``'s)
+TEARDOWN_TIMEOUT_STATUS = 1
+
+_WATCHDOG_HEADER = re.compile(r'Timeout \(\d+:\d\d:\d\d(\.\d+)?\)!')
+_TEARDOWN_FRAME = re.compile(r'node_main\.py", line \d+ in _teardown')
+
+
+class TeardownReport:
+    """Tells, from a node process's output lines, whether its teardown watchdog fired.
+
+    The watchdog's report is ``faulthandler``'s: the header ``Timeout (0:00:04)!``, then each
+    thread's stack, one of them through :func:`_teardown` of this module. Feed every line (in
+    order, stderr at least); :meth:`cut_short` then judges the exit status.
+    """
+
+    def __init__(self) -> None:
+        self._header = False
+        self.fired = False
+
+    def feed(self, line: str) -> None:
+        """One output line of the process, without its line end."""
+        line = line.strip()
+        if _WATCHDOG_HEADER.fullmatch(line):
+            self._header = True
+        elif self._header and _TEARDOWN_FRAME.search(line):
+            self.fired = True
+
+    def cut_short(self, returncode: int | None) -> bool:
+        """Whether ``returncode`` is the watchdog's: the node had stopped, its middleware
+        teardown overran and was cut short."""
+        return self.fired and returncode == TEARDOWN_TIMEOUT_STATUS
 
 
 class StopSignals:
@@ -185,7 +219,8 @@ def run_node(factory: Callable[..., Any], args: Sequence[str] | None = None,
 
 def _teardown(node: Any, shutdown: Callable[[], Any]) -> None:
     """``node.destroy_node()`` then ``shutdown()`` under the C-level watchdog (module doc): a
-    hang prints ``Timeout (0:00:04)!`` and every thread's stack on stderr, then exits with 1."""
+    hang prints ``Timeout (0:00:04)!`` and every thread's stack on stderr, then exits with
+    ``TEARDOWN_TIMEOUT_STATUS``."""
     import faulthandler
     try:
         sys.stderr.flush()
