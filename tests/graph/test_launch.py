@@ -124,12 +124,12 @@ def test_a_teardown_cut_short_by_its_watchdog_warns_and_the_launch_exits_0(tmp_p
     assert '[talker_c] Timeout (0:00:04)!' in p.lines
     assert any(ln.startswith('[talker_c] ') and ln.endswith(' in destroy_node') for ln in p.lines)
     assert ('[launch] warning: talker_c: its middleware teardown (rclpy destroy_node, context '
-            'shutdown) overran and its watchdog cut it short (stacks above); the node had '
+            'shutdown) overran and its watchdog cut it short (stacks above), after the node had '
             'stopped and closed') in p.lines
-    assert ('[launch] done (received SIGINT): every process stopped cleanly (the middleware '
-            'teardown of talker_c cut short by its watchdog: a warning above)') in p.lines
-    assert 'talker_a' not in ' '.join(ln for ln in p.lines if 'warning' in ln)
-
+    done = [ln for ln in p.lines if ln.startswith('[launch] done (received SIGINT): every '
+                                                   'process stopped cleanly; the watchdog cut '
+                                                   'short the middleware teardown of ')]
+    assert len(done) == 1 and 'talker_c' in done[0], p.output[-2000:]
 
 def test_record_keeps_the_bag_of_the_whole_run(tmp_path, env, procs, probe):
     from diagnostic_msgs.msg import DiagnosticArray

@@ -100,7 +100,7 @@ def test_every_node_stops_cleanly_on_signals_at_random_moments(probe, model_file
                 n.popen.wait(5)
             n._t.join(2)
             codes[n.popen.returncode] = codes.get(n.popen.returncode, 0) + 1
-            if n.popen.returncode != 0 or 'Traceback' in n.output:
+            if not n.ended_cleanly() or 'Traceback' in n.output:
                 bad.append(f'round {rnd} {n.name} ({plans[n.name][0]}, '
                            f'{plans[n.name][1]:.2f} s): exit {n.popen.returncode}\n'
                            f'{n.output[-1500:]}')

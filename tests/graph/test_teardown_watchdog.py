@@ -41,3 +41,20 @@ def test_a_node_hanging_in_teardown_exits_by_itself(procs, hang):
     assert any(ln.startswith('Timeout (0:00:0') for ln in p.lines), p.output[-2000:]
     assert 'in destroy_node' in p.output
     assert TEARDOWN_TIMEOUT_S - 0.5 <= took < TEARDOWN_TIMEOUT_S + 10, took
+    assert p.ended_cleanly(), 'the report of a stopped node, recognised as such'
+
+
+def test_a_crash_is_printed_before_a_teardown_that_hangs_and_stays_a_failure(procs):
+    """The node raises in its spin, then its destroy_node hangs: the traceback is printed before
+    the watchdog ends the process, and that report is not taken for a stopped node's."""
+    env = dict(os.environ)
+    env['PYTHONPATH'] = os.pathsep.join(p for p in (str(HELPERS), env.get('PYTHONPATH')) if p)
+    p = procs.node('launch_talker', '-r', '__node:=crash_talker', '-p', 'crash_after_s:=1.0',
+                   '-p', 'hang_in_teardown:=true', env=env)
+    rc = p.popen.wait(60)
+    assert rc == 1, p.output[-2000:]
+    crash = p.lines.index('RuntimeError: crash_talker crashes on purpose')
+    timeout = next(i for i, ln in enumerate(p.lines) if ln.startswith('Timeout (0:00:0'))
+    assert crash < timeout, p.output[-3000:]
+    assert 'in _teardown' in p.output and 'in _teardown_of_a_stopped_node' not in p.output
+    assert not p.ended_cleanly()

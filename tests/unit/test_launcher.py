@@ -327,31 +327,42 @@ def test_python_interrupted_by_the_stop_itself_is_a_clean_stop():
         assert bool(out.failure) is not ok
 
 
-def watchdog_report(*, frame: str = 'in _teardown', status: int = 1, on_sigint: bool = True
-                    ) -> tuple[str, ...]:
+
+def watchdog_report(*, frame: str = 'in _teardown_of_a_stopped_node', status: int = 1,
+                    on_sigint: bool = True, once: str = '') -> tuple[str, ...]:
     """A child that ends as ``run_node``'s teardown watchdog ends a node (faulthandler's report
-    on stderr, then ``status``): on SIGINT, or by itself after 'ready'."""
+    on stderr, then ``status``): on SIGINT, or by itself after 'ready'; with ``once`` (a file),
+    only while that file does not exist yet (a respawn then runs until SIGINT and exits 0)."""
     report = ['Timeout (0:00:04)!', 'Thread 0x00007f3ef5bca540 (most recent call first):',
               '  File "/x/site-packages/rclpy/node.py", line 1965 in destroy_node',
-              f'  File "/x/inflasense_common/node_main.py", line 199 {frame}']
+              '  File "/x/site-packages/inflasense_common/node_main.py", line 249 in _teardown',
+              f'  File "/x/site-packages/inflasense_common/node_main.py", line 239 {frame}',
+              '  File "/x/site-packages/inflasense_common/node_main.py", line 216 in run_node']
     return script(f'''
         import os, signal, sys, time
+        once = {once!r}
+        first = not once or not os.path.exists(once)
+        if once:
+            open(once, 'a').close()
         def end(*_):
+            if not first:
+                os._exit(0)
             sys.stderr.write({chr(10).join(report) + chr(10)!r})
             sys.stderr.flush()
             os._exit({status})
         signal.signal(signal.SIGINT, end)
         print('ready', flush=True)
-        if not {on_sigint!r}:
+        if first and not {on_sigint!r}:
             end()
         time.sleep(60)
     ''')
 
 
 @pytest.mark.parametrize('frame, status, cut', [
-    ('in _teardown', 1, True),          # the watchdog's report and status
-    ('in _teardown', 3, False),         # the report, but another status: a failure
-    ('in spin_once', 1, False),         # another faulthandler dump: a failure
+    ('in _teardown_of_a_stopped_node', 1, True),    # the watchdog's report and status
+    ('in _teardown_of_a_stopped_node', 3, False),   # the report, but another status
+    ('in _teardown', 1, False),         # the teardown after a crash or a failed close()
+    ('in spin_once', 1, False),         # another faulthandler dump
 ])
 def test_a_teardown_cut_short_by_its_watchdog_is_a_warning_not_a_failure(frame, status, cut):
     cap = Capture()
@@ -379,3 +390,21 @@ def test_a_node_that_ends_by_itself_with_its_teardown_cut_short_has_finished():
     assert result.outcomes['ender'].teardown_cut_short
     assert 'ender finished (status 1)' in cap.log_lines
     assert any(m.startswith('warning: ender: its middleware teardown') for m in cap.log_lines)
+
+
+def test_a_respawned_node_whose_teardown_was_cut_short_starts_with_a_report_of_its_own(tmp_path):
+    cap = Capture()
+    spec = ProcessSpec('blip', watchdog_report(on_sigint=False, once=str(tmp_path / 'ran')),
+                       respawn=True, respawn_delay_s=0.2)
+    launcher = cap.make([spec])
+    wait_stop = threading.Thread(target=lambda: (
+        wait_until(lambda: len([ln for n, _, ln in cap.lines if ln == 'ready']) >= 2, 30,
+                   'the respawn'), launcher.request_stop('test: respawned')), daemon=True)
+    wait_stop.start()
+    result = launcher.run(60)
+    out = result.outcomes['blip']
+    assert out.starts == 2 and result.ok, (result.failures, cap.log_lines)
+    assert 'blip exited with status 1; respawning in 0.2 s' in cap.log_lines
+    assert sum(m.startswith('warning: blip: its middleware teardown')
+               for m in cap.log_lines) == 1
+    assert out.returncode == 0 and not out.teardown_cut_short   # the second run's own

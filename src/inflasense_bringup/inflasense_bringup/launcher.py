@@ -239,12 +239,13 @@ class Launcher:
     def _print_log(self, message: str) -> None:
         self._print_line('launch', 'stderr', message)
 
-    def _pump(self, child: _Child, pipe: IO[bytes], stream: str) -> None:
+    def _pump(self, child: _Child, pipe: IO[bytes], stream: str,
+              report: TeardownReport) -> None:
         with pipe:
             for raw in iter(pipe.readline, b''):
                 line = raw.decode('utf-8', errors='replace').rstrip('\r\n')
                 child.tail.append(line)
-                child.teardown.feed(line)
+                report.feed(line)       # of this run (a respawn has a report of its own)
                 self._sink(child.spec.name, stream, line)
 
     # -- control --------------------------------------------------------------------------
@@ -345,7 +346,8 @@ class Launcher:
         child.readers = []
         for pipe, stream in ((popen.stdout, 'stdout'), (popen.stderr, 'stderr')):
             assert pipe is not None
-            t = threading.Thread(target=self._pump, args=(child, pipe, stream), daemon=True,
+            t = threading.Thread(target=self._pump, args=(child, pipe, stream, child.teardown),
+                                 daemon=True,
                                  name=f'launch-{spec.name}-{stream}')
             t.start()
             child.readers.append(t)
@@ -361,8 +363,9 @@ class Launcher:
         child.returncode = rc
         # Leftovers of its group (a grandchild) must not outlive it.
         self._signal_group(child, signal.SIGKILL)
+        # its last lines (a watchdog's report) are read before its status is judged
         for t in child.readers:
-            t.join(0.5)
+            t.join(_READERS_AFTER_EXIT_S if rc == TEARDOWN_TIMEOUT_STATUS else 0.5)
         return rc
 
     def _watch(self, now: float) -> None:
@@ -433,15 +436,12 @@ class Launcher:
     def _cut_short(self, child: _Child, rc: int) -> bool:
         """Whether status ``rc`` is the child's teardown watchdog (logged as a warning): its
         node had stopped and closed, the middleware's teardown overran and was cut short."""
-        if rc == TEARDOWN_TIMEOUT_STATUS:
-            for t in child.readers:     # its report is read to the end before it is judged
-                t.join(_READERS_AFTER_EXIT_S)
         if not child.teardown.cut_short(rc):
             return False
         child.teardown_cut_short = True
         self._log(f'warning: {child.spec.name}: its middleware teardown (rclpy destroy_node, '
-                  f'context shutdown) overran and its watchdog cut it short (stacks above); '
-                  f'the node had stopped and closed')
+                  f'context shutdown) overran and its watchdog cut it short (stacks above), '
+                  f'after the node had stopped and closed')
         return True
 
     def _signal_group(self, child: _Child, sig: int) -> None:

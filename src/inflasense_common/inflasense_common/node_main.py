@@ -9,14 +9,16 @@ The middleware's part of the teardown (``destroy_node``, the context's shutdown)
 watchdog: should it block (it holds the GIL, so no Python thread could act), the interpreter's
 C-level ``faulthandler`` prints every thread's stack and ends the process with status 1 after
 ``TEARDOWN_TIMEOUT_S``, before a launcher's escalation: a named failure instead of a silent
-hang that only SIGKILL ends. By then the node has stopped and closed (its safe state, its files),
-so what was cut short is the middleware's bookkeeping; :class:`TeardownReport` recognises the
-report in the process's output, and ``inflasense launch`` logs it as a warning, not a failure.
+hang that only SIGKILL ends: a named report instead of a silent hang. When the node had stopped
+as asked and closed without error (its safe state, its files), what was cut short is the
+middleware's bookkeeping: :class:`TeardownReport` recognises that report in the process's output,
+and ``inflasense launch`` logs it as a warning, not as a failure.
 """
 from __future__ import annotations
 
 import re
 import sys
+import traceback
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -30,15 +32,18 @@ TEARDOWN_TIMEOUT_S = 4.0
 TEARDOWN_TIMEOUT_STATUS = 1
 
 _WATCHDOG_HEADER = re.compile(r'Timeout \(\d+:\d\d:\d\d(\.\d+)?\)!')
-_TEARDOWN_FRAME = re.compile(r'node_main\.py", line \d+ in _teardown')
+_TEARDOWN_FRAME = re.compile(
+    r'inflasense_common[/\\]node_main\.py", line \d+ in _teardown_of_a_stopped_node$')
 
 
 class TeardownReport:
     """Tells, from a node process's output lines, whether its teardown watchdog fired.
 
     The watchdog's report is ``faulthandler``'s: the header ``Timeout (0:00:04)!``, then each
-    thread's stack, one of them through :func:`_teardown` of this module. Feed every line (in
-    order, stderr at least); :meth:`cut_short` then judges the exit status.
+    thread's stack. The teardown of a node that stopped as asked and closed without error runs
+    through :func:`_teardown_of_a_stopped_node`; any other (a crash, a failed ``close()``) does
+    not, and stays a failure. Feed every line (in order, stderr at least); :meth:`cut_short` then
+    judges the exit status.
     """
 
     def __init__(self) -> None:
@@ -185,6 +190,7 @@ def run_node(factory: Callable[..., Any], args: Sequence[str] | None = None,
     node = None
     executor = None
     status = 0
+    stopped = False     # the spin ended as asked: a stop signal or an external shutdown
     try:
         node = factory()
         with lock:
@@ -196,13 +202,18 @@ def run_node(factory: Callable[..., Any], args: Sequence[str] | None = None,
             executor = MultiThreadedExecutor(threads) if threads > 1 else SingleThreadedExecutor()
             executor.add_node(node)
             executor.spin_until_future_complete(done)
+        stopped = True
     except ExternalShutdownException:
-        pass
+        stopped = True
     except InflasenseError as exc:
         name = getattr(factory, '__name__', 'node')
         print(f'[{name}] error: {exc}', file=sys.stderr, flush=True)
         status = 2
+    except Exception:   # printed now: the teardown's watchdog could end the process before
+        traceback.print_exc()
+        status = 1
     finally:
+        closed = False
         try:
             if executor is not None:
                 # no callback runs from here on, and the executor lets go of the node's entities
@@ -211,10 +222,23 @@ def run_node(factory: Callable[..., Any], args: Sequence[str] | None = None,
                 close = getattr(node, 'close', None)
                 if close is not None:
                     close()
+            closed = True
+        except Exception:
+            traceback.print_exc()
+            status = 1
         finally:
-            _teardown(node, rclpy.try_shutdown)
+            if stopped and closed:
+                _teardown_of_a_stopped_node(node, rclpy.try_shutdown)
+            else:
+                _teardown(node, rclpy.try_shutdown)
             signals.close(restore_handlers=False)
     return status
+
+
+def _teardown_of_a_stopped_node(node: Any, shutdown: Callable[[], Any]) -> None:
+    """:func:`_teardown` of a node that stopped as asked and closed without error: its name in
+    the watchdog's stacks is what :class:`TeardownReport` recognises."""
+    _teardown(node, shutdown)
 
 
 def _teardown(node: Any, shutdown: Callable[[], Any]) -> None:

@@ -6,8 +6,8 @@ config/PROFILE.yaml (ROS 2 params-file format) unless --config names another fil
 NODE.PARAM:=VALUE overrides one parameter of one node. Ctrl-C (SIGINT) or SIGTERM stops the
 nodes (SIGINT, then SIGTERM, then SIGKILL after timeouts), then the recorder of --record.
 The exit status is 0 when every node ran and stopped cleanly, 1 naming the node that did not.
-A node whose middleware teardown overran after it had stopped and closed (its watchdog cuts
-the teardown short and prints every thread's stack) is a warning, not a failure.
+A node whose middleware teardown overran after it had stopped and closed (its watchdog ends it
+and prints every thread's stack) is a warning, not a failure.
 """
 from __future__ import annotations
 
@@ -180,8 +180,8 @@ def main(args: argparse.Namespace) -> int:
     if failures:
         raise LaunchError('; '.join(failures))
     cut = [o.name for o in result.outcomes.values() if o.teardown_cut_short]
-    note = (f' (the middleware teardown of {", ".join(cut)} cut short by its watchdog: '
-            'a warning above)' if cut else '')
+    note = (f'; the watchdog cut short the middleware teardown of {", ".join(cut)} '
+            f'({"warnings" if len(cut) > 1 else "a warning"} above)' if cut else '')
     _log(f'done ({result.reason}): every process stopped cleanly{note}')
     return 0
 
