@@ -131,6 +131,7 @@ def test_a_teardown_cut_short_by_its_watchdog_warns_and_the_launch_exits_0(tmp_p
                                                    'short the middleware teardown of ')]
     assert len(done) == 1 and 'talker_c' in done[0], p.output[-2000:]
 
+
 def test_record_keeps_the_bag_of_the_whole_run(tmp_path, env, procs, probe):
     from diagnostic_msgs.msg import DiagnosticArray
     probe.subscribe('/diagnostics', DiagnosticArray)

@@ -1,6 +1,7 @@
 """Every node of the sim graph stopped by SIGINT or SIGTERM at random moments (start-up,
-steady state, under load, and a second signal soon after the first): exit status 0, no
-traceback, and pressure_node's last duty is the safe one every time.
+steady state, under load, and a second signal soon after the first): exit status 0 (or the
+report and status of run_node's teardown watchdog after a clean stop), no traceback, and
+pressure_node's last duty is the safe one every time.
 
 The nodes are started as the launcher starts them (``profiles.node_specs`` of the ``sim``
 profile, with SIGINT/SIGTERM held blocked across exec until run_node takes them), all eight at

@@ -53,8 +53,9 @@ def test_a_crash_is_printed_before_a_teardown_that_hangs_and_stays_a_failure(pro
                    '-p', 'hang_in_teardown:=true', env=env)
     rc = p.popen.wait(60)
     assert rc == 1, p.output[-2000:]
-    crash = p.lines.index('RuntimeError: crash_talker crashes on purpose')
-    timeout = next(i for i, ln in enumerate(p.lines) if ln.startswith('Timeout (0:00:0'))
-    assert crash < timeout, p.output[-3000:]
+    crash = [i for i, ln in enumerate(p.lines)
+             if ln == 'RuntimeError: crash_talker crashes on purpose']
+    timeout = [i for i, ln in enumerate(p.lines) if ln.startswith('Timeout (0:00:0')]
+    assert crash and timeout and crash[0] < timeout[0], p.output[-3000:]
     assert 'in _teardown' in p.output and 'in _teardown_of_a_stopped_node' not in p.output
     assert not p.ended_cleanly()

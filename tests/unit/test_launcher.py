@@ -327,13 +327,14 @@ def test_python_interrupted_by_the_stop_itself_is_a_clean_stop():
         assert bool(out.failure) is not ok
 
 
-
 def watchdog_report(*, frame: str = 'in _teardown_of_a_stopped_node', status: int = 1,
-                    on_sigint: bool = True, once: str = '') -> tuple[str, ...]:
+                    on_sigint: bool = True, once: str = '', header: bool = True,
+                    stop_on: str = 'SIGINT') -> tuple[str, ...]:
     """A child that ends as ``run_node``'s teardown watchdog ends a node (faulthandler's report
     on stderr, then ``status``): on SIGINT, or by itself after 'ready'; with ``once`` (a file),
     only while that file does not exist yet (a respawn then runs until SIGINT and exits 0)."""
-    report = ['Timeout (0:00:04)!', 'Thread 0x00007f3ef5bca540 (most recent call first):',
+    report = ['Timeout (0:00:04)!' if header else 'Stack (most recent call first):',
+              'Thread 0x00007f3ef5bca540 (most recent call first):',
               '  File "/x/site-packages/rclpy/node.py", line 1965 in destroy_node',
               '  File "/x/site-packages/inflasense_common/node_main.py", line 249 in _teardown',
               f'  File "/x/site-packages/inflasense_common/node_main.py", line 239 {frame}',
@@ -350,7 +351,8 @@ def watchdog_report(*, frame: str = 'in _teardown_of_a_stopped_node', status: in
             sys.stderr.write({chr(10).join(report) + chr(10)!r})
             sys.stderr.flush()
             os._exit({status})
-        signal.signal(signal.SIGINT, end)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.{stop_on}, end)
         print('ready', flush=True)
         if first and not {on_sigint!r}:
             end()
@@ -358,16 +360,19 @@ def watchdog_report(*, frame: str = 'in _teardown_of_a_stopped_node', status: in
     ''')
 
 
-@pytest.mark.parametrize('frame, status, cut', [
-    ('in _teardown_of_a_stopped_node', 1, True),    # the watchdog's report and status
-    ('in _teardown_of_a_stopped_node', 3, False),   # the report, but another status
-    ('in _teardown', 1, False),         # the teardown after a crash or a failed close()
-    ('in spin_once', 1, False),         # another faulthandler dump
+@pytest.mark.parametrize('frame, status, header, cut', [
+    ('in _teardown_of_a_stopped_node', 1, True, True),    # the watchdog's report and status
+    ('in _teardown_of_a_stopped_node', 3, True, False),   # the report, but another status
+    ('in _teardown_of_a_stopped_node', 1, False, False),  # a stack dump, not the watchdog's
+    ('in _teardown', 1, True, False),   # the teardown after a crash or a failed close()
+    ('in spin_once', 1, True, False),   # another faulthandler dump
 ])
-def test_a_teardown_cut_short_by_its_watchdog_is_a_warning_not_a_failure(frame, status, cut):
+def test_a_teardown_cut_short_by_its_watchdog_is_a_warning_not_a_failure(frame, status, header,
+                                                                         cut):
     cap = Capture()
     cap.stop_when_ready = {'node'}
-    result = cap.make([ProcessSpec('node', watchdog_report(frame=frame, status=status))]).run(30)
+    result = cap.make([ProcessSpec('node', watchdog_report(frame=frame, status=status,
+                                                           header=header))]).run(30)
     out = result.outcomes['node']
     assert out.returncode == status and out.stop_signal == 'SIGINT'
     assert out.teardown_cut_short is cut
@@ -408,3 +413,15 @@ def test_a_respawned_node_whose_teardown_was_cut_short_starts_with_a_report_of_i
     assert sum(m.startswith('warning: blip: its middleware teardown')
                for m in cap.log_lines) == 1
     assert out.returncode == 0 and not out.teardown_cut_short   # the second run's own
+
+
+def test_a_watchdog_end_after_the_sigterm_is_not_reported_as_a_stop_by_sigterm():
+    """SIGINT's wait can pass while the node closes and its teardown overruns: the launcher's
+    SIGTERM then does nothing, the watchdog ends the node, and that is what the log says."""
+    cap = Capture()
+    cap.stop_when_ready = {'node'}
+    result = cap.make([ProcessSpec('node', watchdog_report(stop_on='SIGTERM'))]).run(30)
+    out = result.outcomes['node']
+    assert result.ok and out.teardown_cut_short and out.stop_signal == 'SIGTERM', cap.log_lines
+    assert not any('stopped by SIGTERM' in m for m in cap.log_lines), cap.log_lines
+    assert any(m.startswith('warning: node: its middleware teardown') for m in cap.log_lines)

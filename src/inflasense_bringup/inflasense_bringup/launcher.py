@@ -486,9 +486,9 @@ class Launcher:
             elif c.stop_signal == 'SIGKILL':
                 c.failure = 'did not stop on SIGINT nor SIGTERM: killed'
                 self._log(f'{c.spec.name} {c.failure}')
-            elif (rc not in CLEAN_STOP_CODES and not self._interrupted(c, rc)
-                  and not self._cut_short(c, rc)):
-                c.failure = f'exited with {_describe_status(rc)} while stopping'
-                self._log(f'{c.spec.name} {c.failure}{self._last_words(c)}')
+            elif rc not in CLEAN_STOP_CODES and not self._interrupted(c, rc):
+                if not self._cut_short(c, rc):  # the watchdog's end: a warning of its own
+                    c.failure = f'exited with {_describe_status(rc)} while stopping'
+                    self._log(f'{c.spec.name} {c.failure}{self._last_words(c)}')
             elif c.stop_signal == 'SIGTERM':
                 self._log(f'{c.spec.name} ignored SIGINT; stopped by SIGTERM')

@@ -8,11 +8,11 @@ still up, and only then is the context shut down. Exit status 0 for a stop by si
 The middleware's part of the teardown (``destroy_node``, the context's shutdown) runs under a
 watchdog: should it block (it holds the GIL, so no Python thread could act), the interpreter's
 C-level ``faulthandler`` prints every thread's stack and ends the process with status 1 after
-``TEARDOWN_TIMEOUT_S``, before a launcher's escalation: a named failure instead of a silent
-hang that only SIGKILL ends: a named report instead of a silent hang. When the node had stopped
-as asked and closed without error (its safe state, its files), what was cut short is the
-middleware's bookkeeping: :class:`TeardownReport` recognises that report in the process's output,
-and ``inflasense launch`` logs it as a warning, not as a failure.
+``TEARDOWN_TIMEOUT_S``: a report that names where it blocked, instead of a silent hang that only
+SIGKILL ends. When the node had stopped as asked and closed without error (its safe state, its
+files), what was cut short is the middleware's bookkeeping: :class:`TeardownReport` recognises
+that report in the process's output, and ``inflasense launch`` logs it as a warning, not as a
+failure. A node that raised prints its traceback before the teardown and exits with 1.
 """
 from __future__ import annotations
 
