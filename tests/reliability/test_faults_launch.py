@@ -63,9 +63,14 @@ def launch(procs, probe, model: Path, *extra: str):
     return p
 
 
-def flows_again(probe, topic: str, after: float, timeout: float, what: str) -> None:
-    """A message on ``topic`` that arrived after the monotonic time ``after``."""
-    wait_until(lambda: any(t > after for t, _ in probe.received[topic][-5:]), timeout, what)
+def flows_again(probe, topic: str, after: float, timeout: float, what: str, launched) -> None:
+    """A message on ``topic`` that arrived after the monotonic time ``after``; else a failure
+    that shows the launch's last lines (which node did what, at the moment of the failure)."""
+    try:
+        wait_until(lambda: any(t > after for t, _ in probe.received[topic][-5:]), timeout, what)
+    except pytest.fail.Exception:
+        pytest.fail(f'timed out after {timeout:.1f} s waiting for {what}; the launch\'s last '
+                    'lines:\n' + '\n'.join(launched.lines[-40:]))
 
 
 def gauge(probe, topic: str) -> list[float]:
@@ -85,7 +90,7 @@ def test_sigkill_of_every_node_kind_under_launch_sim(procs, probe, model_path):
         respawn_s[name] = time.monotonic() - t_kill
         assert f'[launch] {name} exited with status -9 (SIGKILL); respawning in 1 s' in p.lines
         t_new = time.monotonic()
-        flows_again(probe, topic, t_new + 0.5, START_S, f'{topic} from the respawned {name}')
+        flows_again(probe, topic, t_new + 0.5, START_S, f'{topic} from the respawned {name}', p)
     print('respawn after SIGKILL (s):', {n: round(v, 2) for n, v in respawn_s.items()})
     for name, pid in others.items():               # never touched
         assert pids(p, name) == [pid]
@@ -126,7 +131,7 @@ def test_camera_and_mocap_dropouts_and_a_crashed_controller(procs, probe, model_
     finally:
         os.kill(cam, signal.SIGCONT)
     t_cont = time.monotonic()
-    flows_again(probe, '/estimate/position', t_cont, 30, 'estimates after SIGCONT')
+    flows_again(probe, '/estimate/position', t_cont, 30, 'estimates after SIGCONT', p)
     assert probe.count('/estimate/position') > n_est
     wait_until(lambda: any('camera feedback back' in ln for ln in p.lines), 15,
                'the loop to take its feedback back')
@@ -140,10 +145,10 @@ def test_camera_and_mocap_dropouts_and_a_crashed_controller(procs, probe, model_
         # what was in flight when it stopped has arrived within 0.5 s
         n_mocap = sum(1 for t, _ in probe.received['/mocap/pose'] if t > t_stop + 0.5)
         assert n_mocap == 0
-        flows_again(probe, '/estimate/position', t_stop + 0.5, 10, 'estimates during dropout')
+        flows_again(probe, '/estimate/position', t_stop + 0.5, 10, 'estimates during dropout', p)
     finally:
         os.kill(mocap, signal.SIGCONT)
-    flows_again(probe, '/mocap/pose', time.monotonic(), 20, '/mocap/pose after the dropout')
+    flows_again(probe, '/mocap/pose', time.monotonic(), 20, '/mocap/pose after the dropout', p)
 
     # the elongation controller crashes: pressure_node's own watchdog vents
     wait_until(lambda: max(gauge(probe, '/sim/pressure')[-20:], default=0.0) > 60.0, 60,
