@@ -167,7 +167,6 @@ class _Child:
         self.done = False  # exited for good (or never to be started again)
         self.tail: collections.deque[str] = collections.deque(maxlen=5)
         self.teardown = TeardownReport()  # of its current run
-        self.teardown_cut_short = False
 
     @property
     def running(self) -> bool:
@@ -181,7 +180,8 @@ class _Child:
     def outcome(self) -> Outcome:
         last = self.last_line
         return Outcome(self.spec.name, len(self.pids), tuple(self.pids), self.returncode,
-                       self.failure, self.stop_signal, last, self.teardown_cut_short)
+                       self.failure, self.stop_signal, last,
+                       self.teardown.cut_short(self.returncode))
 
 
 LineSink = Callable[[str, str, str], None]
@@ -342,7 +342,6 @@ class Launcher:
         child.pids.append(popen.pid)
         child.returncode = None
         child.teardown = TeardownReport()
-        child.teardown_cut_short = False
         child.readers = []
         for pipe, stream in ((popen.stdout, 'stdout'), (popen.stderr, 'stderr')):
             assert pipe is not None
@@ -438,7 +437,6 @@ class Launcher:
         node had stopped and closed, the middleware's teardown overran and was cut short."""
         if not child.teardown.cut_short(rc):
             return False
-        child.teardown_cut_short = True
         self._log(f'warning: {child.spec.name}: its middleware teardown (rclpy destroy_node, '
                   f'context shutdown) overran and its watchdog cut it short (stacks above), '
                   f'after the node had stopped and closed')
