@@ -72,8 +72,9 @@ LEFT_NS = 2 ** 62
 ANSWER_KEYS = frozenset({'pressure_setpoint_pa', 'elongation_setpoint_m', 'valve_duty'})
 #: stamps from here to a year later are sim time (the wall clock is years past it)
 _SIM_SPAN_NS = 365 * 86400 * 1_000_000_000
-#: publishers whose matches do not matter for the start (their readers come and go)
-_NOT_WATCHED = frozenset({LOCKSTEP_TOPIC, ANSWERS_TOPIC, '/rosout', '/parameter_events',
+#: topics whose matches do not matter for the start (their readers come and go), and that
+#: carry no data between participants
+NOT_WATCHED = frozenset({LOCKSTEP_TOPIC, ANSWERS_TOPIC, '/rosout', '/parameter_events',
                           '/diagnostics'})
 
 
@@ -147,7 +148,7 @@ class LockstepReporter:
         out = []
         for pub in list(getattr(self._node, 'publishers', ())):
             topic = pub.topic_name
-            if topic not in _NOT_WATCHED:
+            if topic not in NOT_WATCHED:
                 out.append(f'{topic}={pub.get_subscription_count()}')
         return ';'.join(sorted(out))
 
@@ -249,21 +250,57 @@ class LockstepBarrier:
         self.expected = tuple(dict.fromkeys(p.lstrip('/') for p in participants))
         self.start_ns = int(start_ns)
         self.progress: dict[str, Progress] = {}
+        self.readers: dict[str, frozenset[str]] = {}
 
-    def update(self, name: str, progress: Progress, now_ns: int | None = None) -> None:
-        """Take a report of ``name``.
+    def link(self, readers: dict[str, Iterable[str]]) -> None:
+        """Who takes whose messages: ``readers[p]``, the participants that subscribe to a
+        topic participant ``p`` publishes (the graph at the start; names outlive a respawn)."""
+        self.readers = {p.lstrip('/'): frozenset(r.lstrip('/') for r in rs) - {p.lstrip('/')}
+                        for p, rs in readers.items()}
+
+    def downstream(self, name: str) -> list[str]:
+        """The participants that take, directly or through others, what ``name`` publishes."""
+        seen: list[str] = []
+        todo = [name]
+        while todo:
+            for r in sorted(self.readers.get(todo.pop(), ())):
+                if r != name and r not in seen:
+                    seen.append(r)
+                    todo.append(r)
+        return seen
+
+    def update(self, name: str, progress: Progress, now_ns: int | None = None) -> list[str]:
+        """Take a report of ``name``; returns the participants it released (see below).
 
         A report never moves a participant back, except a join (``next_ns`` 0) after it had
         gone on: that is the node respawned (a fault). It starts again from ``now_ns``, the
-        simulator's present, as it gets only the states from now on.
+        simulator's present, as it gets only the states from now on. What the dead node held
+        and what it would have published before that instant never comes: every message-driven
+        participant downstream of it (a state lead, no clock lead: features and estimates of a
+        respawned camera) goes on from there too, or the plant would wait for them for good.
+        Controllers are not released: they step without their inputs after a while.
         """
+        released: list[str] = []
         if name in self.expected:
             old = self.progress.get(name)
             if old is not None and progress.next_ns < old.next_ns:
                 rejoin = progress.next_ns == 0 and now_ns is not None
                 progress = dataclasses.replace(
                     progress, next_ns=max(old.next_ns, now_ns) if rejoin else old.next_ns)
+                if rejoin:
+                    released = self._release(self.downstream(name), progress.next_ns)
             self.progress[name] = progress
+        return released
+
+    def _release(self, names: Iterable[str], next_ns: int) -> list[str]:
+        out = []
+        for n in names:
+            p = self.progress.get(n)
+            if (p is not None and p.state_lead_ns > 0 and p.clock_lead_ns < 0
+                    and p.next_ns < next_ns):
+                self.progress[n] = dataclasses.replace(p, next_ns=next_ns)
+                out.append(n)
+        return out
 
     def missing(self) -> list[str]:
         """Participants that have not reported yet."""

@@ -79,6 +79,35 @@ def test_reports_below_the_start_count_as_the_start_and_never_go_back():
     assert b.state_horizon() == T0 + 540 * MS
 
 
+def test_a_respawned_node_releases_what_waited_for_its_lost_messages_and_nothing_else():
+    """features_node dies holding frames: the estimator, which waited for their features, goes
+    on from the instant the new features_node joins; a controller reading the estimates and a
+    sensor beside the chain keep their own progress."""
+    lead = 100 * MS
+    b = barrier(camera_node=Progress(T0 + 200 * MS, 80 * MS, NO_LEAD, True),
+                features_node=Progress(T0 + 100 * MS, lead, NO_LEAD),
+                estimator_node=Progress(T0 + 90 * MS, lead, NO_LEAD),
+                tof_node=Progress(T0 + 150 * MS, lead, NO_LEAD, True),
+                elongation_ctrl_node=Progress(T0 + 80 * MS, NO_LEAD, 20 * MS))
+    b.link({'camera_node': ['features_node'], 'features_node': ['estimator_node'],
+            'estimator_node': ['elongation_ctrl_node'], 'tof_node': ['elongation_ctrl_node']})
+    assert b.downstream('camera_node') == ['features_node', 'estimator_node',
+                                           'elongation_ctrl_node']
+    assert b.state_horizon() == T0 + 190 * MS              # the estimator holds the plant
+    released = b.update('features_node', Progress(0, lead, NO_LEAD), T0 + 190 * MS)
+    assert released == ['estimator_node']
+    assert b.progress['features_node'].next_ns == T0 + 190 * MS
+    assert b.progress['estimator_node'].next_ns == T0 + 190 * MS
+    assert b.progress['elongation_ctrl_node'].next_ns == T0 + 80 * MS
+    assert b.progress['tof_node'].next_ns == T0 + 150 * MS
+    assert b.state_horizon() == T0 + 250 * MS              # now the ToF bounds it
+    # the estimator's later reports of older features do not take it back
+    b.update('estimator_node', Progress(T0 + 95 * MS, lead, NO_LEAD))
+    assert b.progress['estimator_node'].next_ns == T0 + 190 * MS
+    # an ordinary report (no join) releases nobody
+    assert b.update('camera_node', Progress(T0 + 220 * MS, 80 * MS, NO_LEAD, True)) == []
+
+
 def test_a_participant_that_left_constrains_nothing():
     b = barrier(setpoint_sequence=Progress(LEFT_NS, NO_LEAD, 20 * MS),
                 pressure_node=Progress(T0 + 10 * MS, 0, NO_LEAD))

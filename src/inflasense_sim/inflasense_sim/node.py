@@ -44,6 +44,7 @@ from inflasense_common.diagnostics import OK, WARN, Diagnostics, RateCounter
 from inflasense_common.lockstep import (
     ANSWERS_TOPIC,
     LOCKSTEP_TOPIC,
+    NOT_WATCHED,
     SIM_EPOCH_NS,
     LockstepBarrier,
     lockstep_qos,
@@ -301,7 +302,13 @@ class SimNode(Node):
                 duty = None
         with self._lock:
             now = self._t0_ns + self.sim.t_ns if self._started_wall is not None else None
-            self.barrier.update(name, progress, now)
+            released = self.barrier.update(name, progress, now)
+        if released:
+            self.get_logger().warning(
+                f'lockstep: {name} joined again at sim time {self.sim.t_s:.3f} s; '
+                f'{", ".join(released)} go on from there (what {name} held or would have '
+                'published before is lost)')
+        with self._lock:
             if duty is not None and name in self.barrier.expected:
                 # the duty in force until its next step, with the permission to go on: one
                 # message, so the plant never integrates an instant with the duty before
@@ -341,6 +348,19 @@ class SimNode(Node):
             return 'the graph to settle'
         return ''
 
+    def _participant_readers(self) -> dict[str, set[str]]:
+        """For each participant, the participants subscribed to a topic it publishes."""
+        expected = set(self.barrier.expected)
+        readers: dict[str, set[str]] = {}
+        for topic, _ in self.get_topic_names_and_types():
+            if topic in NOT_WATCHED:
+                continue
+            subs = {i.node_name for i in self.get_subscriptions_info_by_topic(topic)} & expected
+            for pub in self.get_publishers_info_by_topic(topic):
+                if pub.node_name in expected:
+                    readers.setdefault(pub.node_name, set()).update(subs)
+        return readers
+
     def _graph_size(self) -> tuple[int, int]:
         pubs = subs = 0
         for topic, _ in self.get_topic_names_and_types():
@@ -362,6 +382,9 @@ class SimNode(Node):
             self._wake.clear()
         if not self._running:
             return
+        readers = self._participant_readers()
+        with self._lock:
+            self.barrier.link(readers)
         self._started_wall = time.monotonic()
         log.info('lockstep: every participant is up, sim time starts')
         with self._lock:
