@@ -13,12 +13,16 @@ import time
 import pytest
 from conftest import ROOT, wait_until
 
-from inflasense_common.contract import P_ATM_PA
+from inflasense_common.contract import P_ATM_PA, TOPICS
 
 pytestmark = pytest.mark.graph
 
 PARAMS = str(ROOT / 'src' / 'inflasense_bringup' / 'config' / 'sim.yaml')
 SAFE = (0.0, 1.0)
+PROBE_DEPTH = 100
+#: the most /valves/duty messages that can be under way at once: the depth of pressure_node's
+#: writer and of the probe's reader
+IN_FLIGHT = TOPICS['/valves/duty'].depth + PROBE_DEPTH
 
 
 class SetpointSource:
@@ -62,7 +66,7 @@ def start_loop(procs, probe, *params: str):
     """sim_node (control scenario) and pressure_node (sim backend), both up and talking."""
     from sensor_msgs.msg import FluidPressure
     from std_msgs.msg import Float32MultiArray
-    probe.subscribe('/valves/duty', Float32MultiArray, qos=100)
+    probe.subscribe('/valves/duty', Float32MultiArray, qos=PROBE_DEPTH)
     probe.subscribe('/pressure/measured', FluidPressure, qos=100)
     probe.subscribe('/sim/pressure', FluidPressure, qos=100)
     sim = procs.node('inflasense_sim.node', '--params-file', PARAMS, name='sim_node')
@@ -142,9 +146,11 @@ def test_estop_vents_and_latches_until_reset(procs, probe):
     res = call('emergency_stop')
     assert res.success
     n0 = probe.count('/valves/duty')
-    wait_until(lambda: probe.count('/valves/duty') > n0 + 200, 10, '2 s of duties')
-    # setpoints kept coming all along: ignored, the valves stay safe, the actuator vents
-    assert all(d == SAFE for d in _duties(probe)[n0 + 5:])
+    wait_until(lambda: probe.count('/valves/duty') > n0 + IN_FLIGHT + 200, 10, '3 s of duties')
+    # duties published before the stop may still be on their way when the response is in, but
+    # no more than the writer's and the reader's histories hold; every later one is safe:
+    # setpoints kept coming all along, ignored; the valves stay safe, the actuator vents
+    assert all(d == SAFE for d in _duties(probe)[n0 + IN_FLIGHT:]), pn.output[-1500:]
     wait_until(lambda: _gauge(probe, '/sim/pressure')[-1] < 40.0, 20, 'the actuator to vent')
     pn.wait_for_output('run -> estop', 5)
     res = call('reset')

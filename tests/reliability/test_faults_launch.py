@@ -1,9 +1,10 @@
 """Faults under a running ``inflasense launch sim`` (the whole closed loop, real processes).
 
 - SIGKILL of each node the profile marks respawn (camera, features, estimator, tof, mocap),
-  stopped first so that it dies holding input: the launcher starts it again within 2 s and its
-  topic flows again (in lockstep: the simulator goes on once the new node joins, and so do the
-  nodes downstream of it that waited for what it held); the others are left alone.
+  stopped first so that it dies holding input: the launcher starts it again within 2 s, its
+  topic flows again and so do the other nodes' (in lockstep: the simulator goes on once the new
+  node joins, and so do the nodes downstream of it that waited for what it held); the others
+  are left alone.
 - SIGKILL of a node not marked respawn (elongation_ctrl_node, a controller): the launch stops,
   names it and its status in one line, exits 1, and the valves end in the safe state.
 - With ``--keep-going --realtime``: a camera that stops delivering (SIGSTOP) makes the
@@ -29,8 +30,6 @@ pytestmark = pytest.mark.graph
 
 START_S = 90.0        # nine nodes starting on a loaded 2-core machine
 SAFE = (0.0, 1.0)
-#: the first message-driven participant downstream of a respawned one
-WAITED_FOR_BY = {'camera_node': 'features_node', 'features_node': 'estimator_node'}
 HELD_S = 1.0          # how long a node holds its input, stopped, before its SIGKILL
 RESPAWNED = {'camera_node': '/camera/camera_info', 'features_node': '/features',
              'estimator_node': '/estimate/position', 'tof_node': '/tof/range',
@@ -99,9 +98,8 @@ def test_sigkill_of_every_node_kind_under_launch_sim(procs, probe, model_path):
         assert f'[launch] {name} exited with status -9 (SIGKILL); respawning in 1 s' in p.lines
         t_new = time.monotonic()
         flows_again(probe, topic, t_new + 0.5, START_S, f'{topic} from the respawned {name}', p)
-        if name in WAITED_FOR_BY:      # what waited for its lost messages was let go
-            joined = [ln for ln in p.lines if f'lockstep: {name} joined again' in ln]
-            assert joined and WAITED_FOR_BY[name] in joined[-1], p.lines[-20:]
+        for other in RESPAWNED.values():   # and downstream of it: nothing waits for what it held
+            flows_again(probe, other, t_new + 0.5, START_S, f'{other} after {name} respawned', p)
     print('respawn after SIGKILL (s):', {n: round(v, 2) for n, v in respawn_s.items()})
     for name, pid in others.items():               # never touched
         assert pids(p, name) == [pid]
