@@ -303,17 +303,16 @@ class SimNode(Node):
         with self._lock:
             now = self._t0_ns + self.sim.t_ns if self._started_wall is not None else None
             released = self.barrier.update(name, progress, now)
-        if released:
-            self.get_logger().warning(
-                f'lockstep: {name} joined again at sim time {self.sim.t_s:.3f} s; '
-                f'{", ".join(released)} go on from there (what {name} held or would have '
-                'published before is lost)')
-        with self._lock:
             if duty is not None and name in self.barrier.expected:
                 # the duty in force until its next step, with the permission to go on: one
                 # message, so the plant never integrates an instant with the duty before
                 self.sim.set_duty(*duty)
                 self._duty_from_reports = True
+        if released:
+            self.get_logger().warning(
+                f'lockstep: {name} joined again at sim time {(now - self._t0_ns) * 1e-9:.3f} s; '
+                f'{", ".join(released)} go on from there (what {name} held or would have '
+                'published before is lost)')
         self._last_report = time.monotonic()
         self._wake.set()
 
