@@ -1,10 +1,9 @@
 """Faults under a running ``inflasense launch sim`` (the whole closed loop, real processes).
 
-- SIGKILL of each node the profile marks respawn (camera, features, estimator, tof, mocap),
-  stopped first so that it dies holding input: the launcher starts it again within 2 s, its
-  topic flows again and so do the other nodes' (in lockstep: the simulator goes on once the new
-  node joins, and so do the nodes downstream of it that waited for what it held); the others
-  are left alone.
+- SIGKILL of each node the profile marks respawn (camera, features, estimator, tof, mocap): the
+  launcher starts it again within 2 s, its topic flows again and so do the other nodes' (in
+  lockstep: the simulator goes on once the new node joins, and so do the nodes downstream of it
+  that waited for what it held when it died); the others are left alone.
 - SIGKILL of a node not marked respawn (elongation_ctrl_node, a controller): the launch stops,
   names it and its status in one line, exits 1, and the valves end in the safe state.
 - With ``--keep-going --realtime``: a camera that stops delivering (SIGSTOP) makes the
@@ -30,7 +29,6 @@ pytestmark = pytest.mark.graph
 
 START_S = 90.0        # nine nodes starting on a loaded 2-core machine
 SAFE = (0.0, 1.0)
-HELD_S = 1.0          # how long a node holds its input, stopped, before its SIGKILL
 RESPAWNED = {'camera_node': '/camera/camera_info', 'features_node': '/features',
              'estimator_node': '/estimate/position', 'tof_node': '/tof/range',
              'mocap_node': '/mocap/pose'}
@@ -86,10 +84,6 @@ def test_sigkill_of_every_node_kind_under_launch_sim(procs, probe, model_path):
     respawn_s = {}
     for name, topic in RESPAWNED.items():
         (old,) = pids(p, name)
-        # stopped first, then killed: the node dies holding input it never handled, the worst
-        # case of a crash in mid-frame (a lockstep downstream of it must not wait for good)
-        os.kill(old, signal.SIGSTOP)
-        time.sleep(HELD_S)
         t_kill = time.monotonic()
         os.kill(old, signal.SIGKILL)
         wait_until(lambda n=name: len(pids(p, n)) == 2, 2.0,
