@@ -82,7 +82,7 @@ def test_sigkill_of_every_node_kind_under_launch_sim(procs, probe, model_path):
     p = launch(procs, probe, model_path)
     others = {n: pids(p, n)[-1] for n in ('sim_node', 'pressure_node', 'elongation_ctrl_node')}
     respawn_s = {}
-    for name, topic in RESPAWNED.items():
+    for name in RESPAWNED:
         (old,) = pids(p, name)
         t_kill = time.monotonic()
         os.kill(old, signal.SIGKILL)
@@ -91,8 +91,8 @@ def test_sigkill_of_every_node_kind_under_launch_sim(procs, probe, model_path):
         respawn_s[name] = time.monotonic() - t_kill
         assert f'[launch] {name} exited with status -9 (SIGKILL); respawning in 1 s' in p.lines
         t_new = time.monotonic()
-        flows_again(probe, topic, t_new + 0.5, START_S, f'{topic} from the respawned {name}', p)
-        for other in RESPAWNED.values():   # and downstream of it: nothing waits for what it held
+        # its own topic, and every other: nothing downstream waits for what it held
+        for other in RESPAWNED.values():
             flows_again(probe, other, t_new + 0.5, START_S, f'{other} after {name} respawned', p)
     print('respawn after SIGKILL (s):', {n: round(v, 2) for n, v in respawn_s.items()})
     for name, pid in others.items():               # never touched

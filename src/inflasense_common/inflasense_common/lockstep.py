@@ -75,7 +75,7 @@ _SIM_SPAN_NS = 365 * 86400 * 1_000_000_000
 #: topics whose matches do not matter for the start (their readers come and go), and that
 #: carry no data between participants
 NOT_WATCHED = frozenset({LOCKSTEP_TOPIC, ANSWERS_TOPIC, '/rosout', '/parameter_events',
-                          '/diagnostics'})
+                         '/diagnostics'})
 
 
 def sim_time_active(node: Any) -> bool:
