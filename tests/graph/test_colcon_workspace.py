@@ -1,6 +1,11 @@
 """The repository as a colcon workspace's source: build (plain and --symlink-install), launch
 from the install space with the sources moved away, and `colcon test`.
 
+`colcon test` runs every package's tests but the simulator's (``--packages-skip
+inflasense_sim``): those are minutes of simulated physics that the main pytest run already
+takes from the sources, and the simulator itself runs from the install space in the launches
+below.
+
 Every command runs in a clean environment that has only the venv's tools on PATH and the
 sourced ``install/setup.bash``, from a directory outside the workspace, as a ROS user would.
 """
@@ -52,7 +57,8 @@ def test_plain_install_launches_and_tests_without_the_sources(tmp_path):
     share = ws / 'install' / 'inflasense_bringup' / 'share' / 'inflasense_bringup' / 'config'
     assert {p.name for p in share.glob('*.yaml')} >= {'sim.yaml', 'sim-collect.yaml',
                                                       'hardware.yaml'}
-    r = _shell('colcon test --event-handlers console_direct- >/dev/null\n'
+    r = _shell('colcon test --packages-skip inflasense_sim --event-handlers console_direct- '
+               '>/dev/null\n'
                'colcon test-result --all', ws)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     summary = r.stdout.strip().splitlines()[-1]

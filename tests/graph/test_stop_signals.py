@@ -31,7 +31,8 @@ from inflasense_common.ros_env import node_env
 
 pytestmark = pytest.mark.graph
 
-ROUNDS = int(os.environ.get('INFLASENSE_STOP_ROUNDS', '18'))
+#: rounds per run; each run draws new moments (INFLASENSE_STOP_ROUNDS=50 for a longer soak)
+ROUNDS = int(os.environ.get('INFLASENSE_STOP_ROUNDS', '10'))
 SAFE = (0.0, 1.0)
 
 

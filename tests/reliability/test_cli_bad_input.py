@@ -156,6 +156,8 @@ CASES: list[tuple[str, list[str], list[str]]] = [
     ('calibrate-tof-garbage', ['tof', 'calibrate', '{garbage_db3}', '-o', '{missing}'],
      ['garbage.db3']),
     ('bench-unknown-section', ['bench', '--only', 'nosuch'], ['nosuch']),
+    ('bench-negative-settle', ['bench', '--only', 'sim_graph', '--settle-seconds', '-2'],
+     ['--settle-seconds', '-2']),
     ('bench-garbage-model', ['bench', '--only', 'predict', '--model', '{garbage_model}'],
      ['model.npz']),
     ('paper-missing', ['paper', '{missing}'], ['no such']),

@@ -40,8 +40,8 @@ def _alive(p: psutil.Process) -> bool:
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGKILL], ids=['SIGINT', 'SIGKILL'])
 def test_a_stopped_bench_leaves_no_node_running(procs, model_path, sig):
-    p = procs.cli('bench', '--only', 'sim_graph', '--sim-seconds', '120', '--model',
-                  str(model_path))
+    p = procs.cli('bench', '--only', 'sim_graph', '--sim-seconds', '120', '--settle-seconds',
+                  '2', '--model', str(model_path))
     p.wait_for_output('0/120 s', 120)                 # settled: the graph is being measured
     nodes = wait_until(lambda: len(n := _nodes(p.popen.pid)) >= 8 and n, 10,
                        'the nodes of launch sim under the bench')

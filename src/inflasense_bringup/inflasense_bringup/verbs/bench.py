@@ -21,7 +21,7 @@ from typing import Any
 
 from inflasense_analysis.targets import SPEED_TARGETS
 
-from ..argtypes import positive
+from ..argtypes import non_negative, positive
 
 #: this command, as the benchmarks start it in their child processes
 CLI = (sys.executable, '-m', 'inflasense_bringup.cli')
@@ -49,6 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='record benchmark length (10 s; the target is stated for 60 s)')
     parser.add_argument('--sim-seconds', type=positive, default=30.0,
                         help='live sim graph check length, in real time (30 s)')
+    parser.add_argument('--settle-seconds', type=non_negative, metavar='S',
+                        help='time the live sim graph runs before it is measured (15 for '
+                        'sim_graph, 20 for --soak)')
     parser.add_argument('--lockstep-seconds', type=positive, default=20.0,
                         help='sim seconds of the lockstep sim graph run (20), camera at 50 Hz')
     parser.add_argument('--sim-camera-fps', type=positive, default=100.0,
@@ -135,14 +138,17 @@ def run_sections(args: argparse.Namespace) -> dict[str, Any]:
                 out = graph_benchmark(need_model(), images, fps=args.fps,
                                       seconds=args.graph_seconds, progress=_say)
             elif sec == 'sim_graph':
-                out = soak_benchmark(CLI, args.sim_seconds, model=need_model(), settle_s=15.0,
+                settle = 15.0 if args.settle_seconds is None else args.settle_seconds
+                out = soak_benchmark(CLI, args.sim_seconds, model=need_model(), settle_s=settle,
                                      sample_s=5.0, progress=_say, params=[
                                          f'camera_node.framerate:={args.sim_camera_fps:g}'])
             elif sec == 'lockstep':
                 out = lockstep_benchmark(CLI, args.lockstep_seconds, model=need_model(),
                                          progress=_say)
             elif sec == 'soak':
-                out = soak_benchmark(CLI, args.soak, model=need_model(), progress=_say)
+                settle = 20.0 if args.settle_seconds is None else args.settle_seconds
+                out = soak_benchmark(CLI, args.soak, model=need_model(), settle_s=settle,
+                                     progress=_say)
             else:  # pragma: no cover - argparse restricts the names
                 raise ValueError(sec)
         except Exception as exc:  # a failed section is reported, the others still run
