@@ -103,6 +103,8 @@ def run_sections(args: argparse.Namespace) -> dict[str, Any]:
             model = make_model(CLI, Path(work.name))
         return model
 
+    # --settle-seconds when given; else each section's own settling time
+    settle = {} if args.settle_seconds is None else {'settle_s': args.settle_seconds}
     for sec in wanted:
         _say(f'--- {sec}')
         t0 = time.perf_counter()
@@ -138,16 +140,15 @@ def run_sections(args: argparse.Namespace) -> dict[str, Any]:
                 out = graph_benchmark(need_model(), images, fps=args.fps,
                                       seconds=args.graph_seconds, progress=_say)
             elif sec == 'sim_graph':
-                settle = 15.0 if args.settle_seconds is None else args.settle_seconds
-                out = soak_benchmark(CLI, args.sim_seconds, model=need_model(), settle_s=settle,
-                                     sample_s=5.0, progress=_say, params=[
+                out = soak_benchmark(CLI, args.sim_seconds, model=need_model(),
+                                     settle_s=settle.get('settle_s', 15.0), sample_s=5.0,
+                                     progress=_say, params=[
                                          f'camera_node.framerate:={args.sim_camera_fps:g}'])
             elif sec == 'lockstep':
                 out = lockstep_benchmark(CLI, args.lockstep_seconds, model=need_model(),
                                          progress=_say)
             elif sec == 'soak':
-                settle = 20.0 if args.settle_seconds is None else args.settle_seconds
-                out = soak_benchmark(CLI, args.soak, model=need_model(), settle_s=settle,
+                out = soak_benchmark(CLI, args.soak, model=need_model(), **settle,
                                      progress=_say)
             else:  # pragma: no cover - argparse restricts the names
                 raise ValueError(sec)
