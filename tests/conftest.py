@@ -27,16 +27,22 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('PYTHONUNBUFFERED', '1')
 
 
-def wait_until(pred: Callable[[], Any], timeout: float, what: str = 'condition',
-               poll: float = 0.02) -> Any:
-    """Poll ``pred`` until truthy or ``timeout`` (s) passes; then fail naming ``what``."""
+def wait_until(pred: Callable[[], Any], timeout: float,
+               what: str | Callable[[], str] = 'condition', poll: float = 0.02) -> Any:
+    """Poll ``pred`` until truthy or ``timeout`` (s) passes; then fail naming ``what``.
+
+    ``what`` may be a callable: it is called at the failure, so that a message quoting live
+    state (a node's output, the last /diagnostics) shows that state at the deadline, not at
+    the start of the wait.
+    """
     deadline = time.monotonic() + timeout
     while True:
         v = pred()
         if v:
             return v
         if time.monotonic() > deadline:
-            pytest.fail(f'timed out after {timeout:.1f} s waiting for {what}')
+            text = what() if callable(what) else what
+            pytest.fail(f'timed out after {timeout:.1f} s waiting for {text}')
         time.sleep(poll)
 
 
@@ -67,7 +73,7 @@ class Proc:
 
     def wait_for_output(self, text: str, timeout: float) -> None:
         wait_until(lambda: any(text in ln for ln in self.lines), timeout,
-                   f'{self.name} to print {text!r}; got:\n{self.output[-2000:]}')
+                   lambda: f'{self.name} to print {text!r}; got:\n{self.output[-2000:]}')
 
     def signal(self, sig: int = signal.SIGINT) -> None:
         if self.popen.poll() is None:

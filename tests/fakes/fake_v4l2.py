@@ -25,6 +25,7 @@ class FakeCamera:
         self.manual_exposure = manual_exposure
         self.raw_mjpeg = True       # CAP_PROP_CONVERT_RGB = 0 gives the JPEG buffer as is
         self.plugged = True
+        self.streaming = True       # False: it opens but delivers no frame (a stalled stream)
         self.frames = 0
         self.sets: list[tuple[int, float]] = []
 
@@ -83,6 +84,8 @@ class FakeVideoCapture:
         if cam is None or not cam.plugged or not self._open:
             return False
         time.sleep(1.0 / self.props[cv2.CAP_PROP_FPS])
+        if not cam.streaming:
+            return False
         self._t = time.monotonic_ns() / 1e6 - 2.0     # exposure ended 2 ms before dequeue
         cam.frames += 1
         return True

@@ -132,7 +132,7 @@ def test_play_delivers_every_message_first_included_bit_identical(procs, probe, 
     assert 'Published 120 messages' in play.output
     assert '/pb/string: 60 published' in play.output
     wait_until(lambda: probe.count('/pb/pose') == 60, 10,
-               f'all poses (got {probe.count("/pb/pose")}); play said:\n{play.output}')
+               lambda: f'all poses (got {probe.count("/pb/pose")}); play said:\n{play.output}')
     with BagReader(bag) as r:
         for t in ('/pb/string', '/pb/pose'):
             assert all_same_cdr(probe.messages(t), [m.data for m in r.messages([t])]), t
@@ -155,7 +155,7 @@ def test_real_fixtures_play_every_message(procs, probe, bag):
     assert f'Published {total} messages' in play.output
     for t, data in expected.items():
         wait_until(lambda t=t, n=len(data): probe.count(t) >= n, 10,
-                   f'{t} from {bag} (got {probe.count(t)}); play said:\n{play.output}')
+                   lambda t=t: f'{t} from {bag} (got {probe.count(t)}); play said:\n{play.output}')
         got = probe.messages(t)
         if t == '/parameter_events':  # the player's own node announces its parameters there
             from rcl_interfaces.msg import ParameterEvent

@@ -38,7 +38,7 @@ def test_camera_node_sim_publishes_images_and_camera_info(procs, probe):
                       '-p', 'image_width:=320', '-p', 'image_height:=240')
 
     wait_until(lambda: probe.count('/camera/image_raw') >= 10, 60,
-               f'20 images; node output:\n{node.output[-1500:]}')
+               lambda: f'20 images; node output:\n{node.output[-1500:]}')
     t0 = time.monotonic()
     n0 = probe.count('/camera/image_raw')
     wait_until(lambda: time.monotonic() - t0 > 3.0, 10, '3 s of images')
@@ -91,7 +91,7 @@ def test_camera_node_bgr8(procs, probe):
                       '-p', 'image_width:=320', '-p', 'image_height:=240',
                       '-p', 'encoding:=bgr8', '-p', 'pixel_format:=yuyv')
     wait_until(lambda: probe.count('/camera/image_raw') >= 3, 60,
-               f'3 bgr8 images; node output:\n{node.output[-1500:]}')
+               lambda: f'3 bgr8 images; node output:\n{node.output[-1500:]}')
     img = probe.messages('/camera/image_raw')[-1]
     assert (img.encoding, img.width, img.height, img.step) == ('bgr8', 320, 240, 960)
     px = np.frombuffer(img.data, np.uint8).reshape(240, 320, 3)

@@ -55,8 +55,8 @@ def test_looping_file_arrives_in_order_with_capture_stamps(procs, probe, tmp_pat
     def full_pass():
         idx = [index(image_to_array(m)) for m in probe.messages('/camera/image_raw')]
         return 0 in idx[1:] and len(idx) - idx[1:].index(0) > N + 1
-    wait_until(full_pass, 60, f'a full pass of the clip; node said:\n{node.output[-2000:]}',
-               poll=0.2)
+    wait_until(full_pass, 60,
+               lambda: f'a full pass of the clip; node said:\n{node.output[-2000:]}', poll=0.2)
     msgs = probe.messages('/camera/image_raw')
     idx = [index(image_to_array(m)) for m in msgs]
     # every frame, in order, wrapping from the last to the first
@@ -82,7 +82,7 @@ def test_file_end_is_clean(procs, probe, tmp_path):
     node = procs.node('inflasense_camera.node', '-p', 'backend:=opencv',
                       '-p', f'video_device:={clip}', '-p', 'file_framerate:=100.0')
     wait_until(lambda: diag(probe, 'camera_node').get('ended') == 'True', 60,
-               f'the end of the file in /diagnostics; node said:\n{node.output[-2000:]}')
+               lambda: f'the end of the file in /diagnostics; node said:\n{node.output[-2000:]}')
     assert diag(probe, 'camera_node')['frames'] == '20'
     # the node stays up and idle after the end (no busy polling of the ended file)
     proc = psutil.Process(node.popen.pid)

@@ -35,7 +35,7 @@ def test_launch_hardware_profile_over_emulated_devices(procs, probe, tmp_path):
     topics = ['/camera/image_raw', '/features', '/tof/range', '/mocap/pose',
               '/pressure/measured']
     wait_until(lambda: all(probe.count(t) >= 5 for t in topics), 120,
-               f'every hardware topic; counts {[probe.count(t) for t in topics]}; '
+               lambda: f'every hardware topic; counts {[probe.count(t) for t in topics]}; '
                f'launch said:\n{launch.output[-3000:]}', poll=0.2)
     assert probe.messages('/tof/range')[-1].range == pytest.approx(0.062)
     assert probe.messages('/mocap/pose')[-1].pose.position.z == pytest.approx(0.05)

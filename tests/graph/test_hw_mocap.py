@@ -29,7 +29,7 @@ def test_mocap_node_on_vicon(procs, probe, tmp_path):
                       '-p', f'base_origin_m:={ORIGIN}', '-p', f'base_quat_xyzw:={QUAT}',
                       env=worker_env(scen))
     wait_until(lambda: probe.count('/mocap/pose') >= 50, 60,
-               f'/mocap/pose; node said:\n{node.output[-2000:]}')
+               lambda: f'/mocap/pose; node said:\n{node.output[-2000:]}')
     m = probe.messages('/mocap/pose')[-1]
     want = WorldToBase(tuple(ORIGIN), tuple(QUAT)).point([v / 1000 for v in BODY_MM[:3]])
     p = m.pose.position
@@ -42,7 +42,7 @@ def test_mocap_node_on_vicon(procs, probe, tmp_path):
     write_scenario(scen, up=True, rate_hz=200, bodies={'inflasense': BODY_MM},
                    occluded=['inflasense'])
     wait_until(lambda: int(diag(probe, 'mocap_node').get('occluded', 0)) > 50, 20,
-               f'occluded frames counted: {diag(probe, "mocap_node")}')
+               lambda: f'occluded frames counted: {diag(probe, "mocap_node")}')
     n = probe.count('/mocap/pose')
     time.sleep(0.3)           # occluded frames are not published as poses
     assert probe.count('/mocap/pose') == n

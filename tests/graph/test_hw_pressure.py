@@ -24,7 +24,7 @@ def test_pressure_node_on_labjack(procs, probe, tmp_path):
     node = procs.node('inflasense_pressure.node', '--params-file',
                       str(ROOT / 'src/inflasense_bringup/config/hardware.yaml'), env=env)
     wait_until(lambda: probe.count('/pressure/measured') >= 20, 60,
-               f'/pressure/measured; node said:\n{node.output}')
+               lambda: f'/pressure/measured; node said:\n{node.output}')
     p = probe.messages('/pressure/measured')[-1].fluid_pressure
     assert p == pytest.approx(OFFSET_PA + GAIN * 0.2)
     wait_until(lambda: read_json(st).get('pwm_hz'), 10, 'the T7 PWM clock running')
@@ -37,13 +37,13 @@ def test_pressure_node_on_labjack(procs, probe, tmp_path):
         pub.publish(FluidPressure(fluid_pressure=OFFSET_PA + 180.0))
         duty = probe.messages('/valves/duty')
         return duty and duty[-1].data[0] > 0.05 and read_json(st)['duty']['0'] > 0.05
-    wait_until(inlet_open, 20, f'the inlet valve to open: {read_json(st)}', poll=0.05)
+    wait_until(inlet_open, 20, lambda: f'the inlet valve to open: {read_json(st)}', poll=0.05)
     last = probe.messages('/valves/duty')[-1].data
     assert read_json(st)['duty']['0'] == pytest.approx(last[0], abs=0.35)   # follows at 100 Hz
 
     write_json(scen, plugged=False, ain={'0': 0.2})
     wait_until(lambda: diag(probe, 'pressure_node').get('connected') == 'False', 20,
-               f'connected False in /diagnostics: {diag(probe, "pressure_node")}')
+               lambda: f'connected False in /diagnostics: {diag(probe, "pressure_node")}')
     assert node.popen.poll() is None
     write_json(scen, plugged=True, ain={'0': 0.3})
     wait_until(lambda: probe.messages('/pressure/measured')[-1].fluid_pressure

@@ -16,7 +16,7 @@ pytestmark = pytest.mark.graph
 
 def test_tof_node_on_labjack_ranges_reports_faults_and_recovers(procs, probe, tmp_path):
     pytest.importorskip('inflasense_tof.node')
-    from diagnostic_msgs.msg import DiagnosticArray
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from sensor_msgs.msg import Range
     scen = tmp_path / 't7.json'
     write_json(scen, plugged=True, distance_mm=80)
@@ -31,7 +31,7 @@ def test_tof_node_on_labjack_ranges_reports_faults_and_recovers(procs, probe, tm
     def ranges():
         return [m.range for m in probe.messages('/tof/range')]
 
-    wait_until(lambda: len(ranges()) >= 10, 60, f'/tof/range; node said:\n{node.output}')
+    wait_until(lambda: len(ranges()) >= 10, 60, lambda: f'/tof/range; node said:\n{node.output}')
     msg = probe.messages('/tof/range')[-1]
     assert msg.range == pytest.approx(0.080) and msg.radiation_type == Range.INFRARED
     assert msg.header.frame_id == 'inflasense_tof'
@@ -41,11 +41,19 @@ def test_tof_node_on_labjack_ranges_reports_faults_and_recovers(procs, probe, tm
 
     write_json(scen, plugged=True, distance_mm=80, never_interrupt=True)
     wait_until(lambda: '0x04F' in diag(probe, 'tof_node').get('last_error', ''), 20,
-               f'the missing interrupt in /diagnostics: {diag(probe, "tof_node")}')
+               lambda: f'the missing interrupt in /diagnostics: {diag(probe, "tof_node")}')
+    # the fault stays reported through the sensor's re-initialisations: three reports later
+    # (1 Hz) the newest still names it, and the node's level is ERROR
+    n_diag = len(probe.messages('/diagnostics'))
+    wait_until(lambda: len(probe.messages('/diagnostics')) >= n_diag + 3, 20,
+               'three more /diagnostics reports')
+    status = next(s for s in probe.messages('/diagnostics')[-1].status if 'tof_node' in s.name)
+    values = {kv.key: kv.value for kv in status.values}
+    assert '0x04F' in values['last_error'] and status.level == DiagnosticStatus.ERROR, values
 
     write_json(scen, plugged=False, distance_mm=80)          # T7 unplugged
     wait_until(lambda: diag(probe, 'tof_node').get('connected') == 'False', 20,
-               f'connected False in /diagnostics: {diag(probe, "tof_node")}')
+               lambda: f'connected False in /diagnostics: {diag(probe, "tof_node")}')
     n = len(ranges())
 
     write_json(scen, plugged=True, distance_mm=55)           # back (power-cycled VL6180X)

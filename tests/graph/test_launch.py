@@ -77,7 +77,7 @@ def test_launch_respawns_a_killed_node_and_stops_cleanly(tmp_path, env, procs, p
 
     os.kill(b_pid, signal.SIGKILL)
     wait_until(lambda: len(started(p.output, 'talker_b')) == 2, 2.0,
-               f'talker_b to be respawned; got:\n{p.output[-1500:]}')
+               lambda: f'talker_b to be respawned; got:\n{p.output[-1500:]}')
     new_b = started(p.output, 'talker_b')[1]
     assert new_b != b_pid
     wait_until(lambda: new_b in senders(probe, '/launch_test/b'), START_S,

@@ -28,7 +28,7 @@ def test_sim_collect_publishes_the_sensor_topics_and_stops_cleanly(procs, probe)
     p = procs.cli('launch', 'sim-collect')
     wait_until(lambda: all(probe.count(t) >= 3 for t in ('/features', '/tof/range',
                                                           '/mocap/pose')),
-               START_S, f'the sensor topics; got:\n{p.output[-3000:]}')
+               START_S, lambda: f'the sensor topics; got:\n{p.output[-3000:]}')
     pids = [int(x) for x in re.findall(r'\[launch\] started \S+ \(pid (\d+)\)', p.output)]
     assert len(pids) == len(profile.nodes)
     assert not re.search(r'\[launch\] \S+ (exited|finished)', p.output), p.output[-3000:]

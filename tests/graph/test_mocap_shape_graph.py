@@ -33,7 +33,7 @@ def test_mocap_node_publishes_the_layers_of_the_shape_subjects(procs, probe, tmp
                       '-p', f'base_origin_m:={ORIGIN}', '-p', f'base_quat_xyzw:={QUAT}',
                       '-p', f'shape_subjects:={subjects}', env=worker_env(scen))
     wait_until(lambda: probe.count('/mocap/shape') >= 50, 60,
-               f'/mocap/shape; node said:\n{node.output[-2000:]}')
+               lambda: f'/mocap/shape; node said:\n{node.output[-2000:]}')
     tf = WorldToBase(tuple(ORIGIN), tuple(QUAT))
     m = probe.messages('/mocap/shape')[-1]
     assert m.header.frame_id == 'inflasense_base' and len(m.poses) == 4
@@ -61,6 +61,6 @@ def test_mocap_node_publishes_the_layers_of_the_shape_subjects(procs, probe, tmp
     assert len(last.poses) == 4 and math.isnan(last.poses[1].orientation.w)
     assert all(math.isfinite(last.poses[i].position.z) for i in (0, 2, 3))
     wait_until(lambda: int(diag(probe, 'mocap_node').get('layers_occluded', 0)) > 10, 20,
-               f'occluded layers counted: {diag(probe, "mocap_node")}')
+               lambda: f'occluded layers counted: {diag(probe, "mocap_node")}')
     node.stop()
     assert node.ended_cleanly(), node.output[-2000:]

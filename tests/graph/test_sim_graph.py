@@ -16,7 +16,7 @@ def _rate(probe, topic: str, what: float, slack: float, timeout: float = 30.0) -
     """Wait until ``topic`` arrives at >= slack * what Hz (over the last 2 s)."""
     wait_until(lambda: probe.count(topic) > 20, timeout, f'{topic} to arrive')
     wait_until(lambda: probe.rate(topic) >= slack * what, timeout,
-               f'{topic} at >= {slack * what:.0f} Hz (now {probe.rate(topic):.1f})')
+               lambda: f'{topic} at >= {slack * what:.0f} Hz (now {probe.rate(topic):.1f})')
     return probe.rate(topic)
 
 

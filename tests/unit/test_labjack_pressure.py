@@ -113,6 +113,8 @@ def test_pressure_from_volts_and_saturation(t7):
     t7.ain_volts[1] = 14.0                                        # beyond the +-10 V range
     assert b.read_pressure_pa() is None
     assert 'saturated' in b.status()['last_error'] and b.status()['saturated'] == 1
+    t7.ain_volts[1] = 1.0                                         # back in range: fault cleared
+    assert b.read_pressure_pa() == pytest.approx(100525.0) and b.status()['last_error'] == ''
 
 
 def test_safe_state_and_close(t7):
@@ -139,7 +141,13 @@ def test_t7_lost_and_back_starts_in_safe_state(t7):
     t7.plug()                        # power-cycled: outputs are inputs again
     assert t7.pwm_duty(0) == 0.0
     t7.ain_volts[1] = 0.5
+    deadline = time.monotonic() + 5.0
+    while not b.status()['connected'] and time.monotonic() < deadline:
+        b.write_duty(0.0, 1.0)       # starts the background reconnect, reads nothing
+        time.sleep(0.005)
+    assert b.status()['connected'] and 'LJM' in b.status()['last_error']  # not cleared by it
     assert reconnected(b) == pytest.approx(100425.0)
+    assert b.status()['last_error'] == ''                         # a reading does
     assert t7.pwm_duty(0) == 0.0 and t7.pwm_duty(2) == 1.0       # safe state first
     assert b.status()['connects'] == 2
     b.write_duty(0.4, 0.1)

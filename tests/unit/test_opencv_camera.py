@@ -181,7 +181,7 @@ def test_unplugged_while_running_recovers(v4l2):
         f = None
         while f is None and time.monotonic() < deadline:
             f = cam.read(0.1)
-        assert f is not None and cam.status()['opens'] == 2
+        assert f is not None and cam.status()['opens'] == 2 and cam.status()['last_error'] == ''
 
 
 def test_device_overwrites_oldest_and_counts_drops(v4l2):
@@ -213,3 +213,27 @@ def test_handover_delay_figures(tmp_path, capsys):
               f'{np.percentile(d, 50):.2f} ms, p99 {np.percentile(d, 99):.2f} ms; '
               f'bgr8->mono8 640x480 {conv_ms:.3f} ms')
     assert len(d) == 150
+
+
+def test_a_stream_that_stalls_after_every_reopen_keeps_its_fault_in_status(v4l2):
+    """What a 1 Hz /diagnostics samples: the fault at every moment, although each reopen
+    succeeds; the next frame clears it."""
+    cfg = SimpleNamespace(video_device='/dev/video0')
+    with OpenCvCamera(cfg, backoff_s=(0.01, 0.01)) as cam:
+        assert cam.read(2.0) is not None and cam.status()['last_error'] == ''
+        v4l2.streaming = False
+        deadline = time.monotonic() + 3
+        while not cam.status()['read_failures'] and time.monotonic() < deadline:
+            time.sleep(0.005)
+        seen = set()
+        while cam.status()['opens'] < 4 and time.monotonic() < deadline:
+            seen.add(cam.status()['last_error'])
+            time.sleep(0.002)
+        assert cam.status()['opens'] >= 4                  # reopened, and stalled again
+        assert seen == {"'/dev/video0': no frame (device lost?), reopening"}
+        v4l2.streaming = True
+        assert cam.read(2.0) is not None
+        deadline = time.monotonic() + 2
+        while cam.status()['last_error'] and time.monotonic() < deadline:
+            cam.read(0.05)
+        assert cam.status()['last_error'] == ''

@@ -8,6 +8,7 @@ from inflasense_tof import vl6180x as reg
 from inflasense_tof.vl6180x import (
     VL6180X,
     RangeStatusError,
+    ReconnectingSensor,
     Vl6180xTimeoutError,
     WrongDeviceError,
     decode_offset,
@@ -96,6 +97,26 @@ def test_interrupt_never_raised_times_out_naming_the_register_then_recovers():
     assert emu.writes[-1] == (reg.SYSTEM__INTERRUPT_CLEAR, 0x07)
     emu.never_interrupt = False
     assert dev.read_range_mm() == 40
+
+
+def test_a_recurring_timeout_stays_in_status_through_each_reinit_until_a_shot_answers():
+    """What a 1 Hz /diagnostics samples of a sensor whose interrupt never rises: the fault, at
+    every moment after the first timeout, although each third timeout re-initialises it."""
+    emu = EmulatedVL6180X(bias_mm=0.0, distance_mm=40.0)
+    seen: list[str] = []
+    sensor = ReconnectingSensor(lambda: emu, 'emulated', io_timeout_s=0.005,
+                                sleep=lambda s: seen.append(sensor.status()['last_error']))
+    assert sensor.connect() and sensor.read(0.05)[0] == 40
+    emu.never_interrupt = True
+    assert sensor.read(0.05) is None                       # the first timeout
+    seen.clear()
+    for _ in range(3 * ReconnectingSensor.TIMEOUTS_BEFORE_REINIT):
+        assert sensor.read(0.05) is None
+        seen.append(sensor.status()['last_error'])
+    assert sensor.counts['connects'] >= 3                  # it was re-initialised, twice
+    assert seen and all('0x04F' in e for e in seen), sorted(set(seen))
+    emu.never_interrupt = False
+    assert sensor.read(0.05)[0] == 40 and sensor.status()['last_error'] == ''
 
 
 @pytest.mark.parametrize('mm,byte', [(0, 0x00), (7, 0x07), (-1, 0xFF), (-7, 0xF9),

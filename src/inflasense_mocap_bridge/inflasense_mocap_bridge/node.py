@@ -155,7 +155,8 @@ class MocapNode(Node):
     def _diagnostics(self) -> tuple[int, str, dict[str, Any]]:
         rate, values = self._reader.values(occluded=self._occluded)
         if rate <= 0.0:
-            return ERROR if self._reader.last_error else WARN, 'no frames', values
+            # ERROR while the device or the reading thread reports a fault (values carry both)
+            return ERROR if values.get('last_error') else WARN, 'no frames', values
         return OK, 'ok', values
 
     def close(self) -> None:

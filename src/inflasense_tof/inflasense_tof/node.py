@@ -132,7 +132,8 @@ class TofNode(Node):
         rate, values = self._reader.values(
             status_counts=dict(sorted(self._status_counts.items())))
         if rate <= 0.0:
-            return ERROR if self._reader.last_error else WARN, 'no readings', values
+            # ERROR while the device or the reading thread reports a fault (values carry both)
+            return ERROR if values.get('last_error') else WARN, 'no readings', values
         valid = self._status_counts.get(0, 0)
         total = sum(self._status_counts.values())
         if total and valid < total:

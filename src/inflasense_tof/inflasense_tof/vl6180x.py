@@ -283,7 +283,10 @@ class ReconnectingSensor:
     ``open_bus()`` builds a fresh transport (raising :class:`BusError` while the device is
     absent); the sensor is (re)initialised on every connect, so a power-cycled VL6180X gets its
     settings again (it reads fresh-out-of-reset). While disconnected, :meth:`read` returns None
-    and retries with exponential backoff; ``status()`` says what went wrong.
+    and retries with exponential backoff; ``status()`` says what went wrong. The last error
+    stays in ``status()`` until the sensor answers a shot again: a reconnect alone does not clear
+    it, so a fault that recurs after every re-initialisation (an interrupt that never rises)
+    reads as that fault at any moment, not only between a timeout and the next reconnect.
 
     Args:
         open_bus: builds the transport.
@@ -346,7 +349,6 @@ class ReconnectingSensor:
         self._delay = self._backoff[0]
         self._timeouts_in_row = 0
         self.counts['connects'] += 1
-        self.last_error = ''
         return True
 
     def _failed(self, exc: Exception) -> bool:
@@ -396,6 +398,7 @@ class ReconnectingSensor:
             return None
         stamp = (t0 + time.time_ns()) // 2
         self._timeouts_in_row = 0
+        self.last_error = ''
         self.last_status = status
         if status != 0:
             self.counts['status_errors'] += 1

@@ -170,7 +170,6 @@ class OpenCvCamera:
         self._cap = cap
         self.connected = True
         self.counts['opens'] += 1
-        self.last_error = ''
         return True
 
     def _configure(self, cap: Any) -> None:
@@ -265,6 +264,7 @@ class OpenCvCamera:
                     self.counts['decode_failures'] += 1
                     continue
             frame = Frame(to_encoding(img, self.encoding), self._stamp_ns(cap, grab_ns))
+            self.last_error = ''       # a frame, not a reopen, is what clears a fault
             self._deliver(frame)
 
     def _deliver(self, frame: Frame) -> None:

@@ -165,7 +165,6 @@ class LabJackPressure:
         self.duty = (0.0, 1.0)
         self._delay = self._backoff[0]
         self.counts['connects'] += 1
-        self.last_error = ''
         return True
 
     def _lost(self, why: str) -> bool:
@@ -216,6 +215,7 @@ class LabJackPressure:
             self.last_error = (f'{self.ain} at {v:.3f} V, the limit of its +-{self.range_v} V '
                                'range: sensor saturated or disconnected')
             return None
+        self.last_error = ''    # a good reading, not a reconnect, is what clears a fault
         return volts_to_pa(v, self.offset_pa, self.gain_pa_per_v)
 
     def write_duty(self, inlet: float, outlet: float) -> None:
