@@ -71,7 +71,7 @@ def run_loop(procs, probe, *, guard: bool, bad: str = 'flag'):
                '-p', 'start_delay_s:=0.5', '-p', 'exit_when_done:=false',
                name='setpoint_sequence')
     wait_until(lambda: sim.popen.poll() is not None, 240,
-               f'{DURATION_S:g} s of sim time\n' + sim.output[-2000:])
+               lambda: f'{DURATION_S:g} s of sim time\n' + sim.output[-2000:])
     assert sim.ended_cleanly(), sim.output[-2000:]
     assert 'stepping without' not in ctrl.output, ctrl.output[-2000:]
     answers = {round(sim_s(m.header.stamp), 3): m.fluid_pressure - P_ATM_PA

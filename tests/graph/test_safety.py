@@ -73,7 +73,8 @@ def start_loop(procs, probe, *params: str):
     pn = procs.node('inflasense_pressure.node', '--params-file', PARAMS, *params,
                     name='pressure_node')
     wait_until(lambda: probe.count('/pressure/measured') > 20 and probe.count('/valves/duty')
-               > 20, 40, 'pressure_node to measure and publish duties\n' + pn.output[-1500:])
+               > 20, 40,
+               lambda: 'pressure_node to measure and publish duties\n' + pn.output[-1500:])
     return sim, pn
 
 

@@ -132,7 +132,7 @@ def test_every_input_topic_survives_bad_messages(procs, probe, model_file):
                 return True
             pubs['/camera/image_raw'].publish(image(good, t_ns))
             return False
-        wait_until(done, 30, f'the estimate of the image stamped {t_ns}; features_node:\n'
+        wait_until(done, 30, lambda: f'the estimate of the image stamped {t_ns}; features_node:\n'
                    + nodes['features_node'].output[-1500:] + '\nestimator_node:\n'
                    + nodes['estimator_node'].output[-1500:], poll=0.3)
         assert any(_stamp_ns(m) == t_ns for m in probe.messages('/features'))

@@ -68,7 +68,7 @@ def test_command_surface_of_the_sim_graph(procs, probe, model_path):
 
     def names() -> set[str]:
         return {n for n, ns in g.get_node_names_and_namespaces() if ns == '/'}
-    wait_until(lambda: set(NODES) <= names(), 90, 'every node of the sim graph\n'
+    wait_until(lambda: set(NODES) <= names(), 90, lambda: 'every node of the sim graph\n'
                + '\n'.join(p.lines[-20:]))
     # a node's endpoints are announced a little after the node itself
     wait_until(lambda: all(len(g.get_service_names_and_types_by_node(n, '/')) >= 6

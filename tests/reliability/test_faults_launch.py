@@ -60,7 +60,7 @@ def launch(procs, probe, model: Path, *extra: str):
     p = procs.cli('launch', 'sim', '-p', f'estimator_node.model_path:={model}', *extra)
     wait_until(lambda: all(probe.count(t) > 3 for t in RESPAWNED.values())
                and probe.count('/pressure/setpoint') > 3, START_S,
-               'every topic of the sim graph to flow\n' + '\n'.join(p.lines[-30:]))
+               lambda: 'every topic of the sim graph to flow\n' + '\n'.join(p.lines[-30:]))
     return p
 
 
@@ -87,7 +87,7 @@ def test_sigkill_of_every_node_kind_under_launch_sim(procs, probe, model_path):
         t_kill = time.monotonic()
         os.kill(old, signal.SIGKILL)
         wait_until(lambda n=name: len(pids(p, n)) == 2, 2.0,
-                   f'{name} to be respawned within 2 s\n' + '\n'.join(p.lines[-10:]))
+                   lambda n=name: f'{n} to be respawned within 2 s\n' + '\n'.join(p.lines[-10:]))
         respawn_s[name] = time.monotonic() - t_kill
         assert f'[launch] {name} exited with status -9 (SIGKILL); respawning in 1 s' in p.lines
         t_new = time.monotonic()
