@@ -8,7 +8,6 @@
   <license>Apache-2.0</license>
 
   <exec_depend>inflasense_common</exec_depend>
-  <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>

@@ -9,7 +9,6 @@
 
   <exec_depend>inflasense_common</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
-  <exec_depend>rclpy</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <!-- optional: motioncapture, imported only by the vicon backend's default DataStream client (pip: motioncapture) -->

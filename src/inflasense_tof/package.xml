@@ -9,7 +9,6 @@
 
   <exec_depend>inflasense_common</exec_depend>
   <exec_depend>inflasense_labjack</exec_depend>
-  <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <!-- optional: smbus2, imported only by the i2cdev backend (pip: smbus2; rosdep python3-smbus2) -->

@@ -18,9 +18,9 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamped
-from rclpy.node import Node
 
 from inflasense_common.contract import qos
+from inflasense_common.graph_node import GraphNode
 from inflasense_common.lockstep import SIM_EPOCH_NS, LockstepReporter
 from inflasense_common.messages import quality_array
 from inflasense_common.node_main import run_node
@@ -29,7 +29,7 @@ from inflasense_common.stamps import to_ns
 FRAME_NS = 20_000_000
 
 
-class EstimateSource(Node):
+class EstimateSource(GraphNode):
     """/mocap/pose -> the three /estimate/* topics, bad in a window of sim time."""
 
     def __init__(self, **kwargs: Any) -> None:

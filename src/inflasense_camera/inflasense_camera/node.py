@@ -10,12 +10,12 @@ from __future__ import annotations
 import threading
 from typing import Any
 
-from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
 
 from inflasense_common.backend import create_backend
 from inflasense_common.contract import qos
 from inflasense_common.diagnostics import ERROR, OK, WARN, Diagnostics, RateCounter
+from inflasense_common.graph_node import GraphNode
 from inflasense_common.images import array_to_image
 from inflasense_common.lockstep import LockstepReporter
 from inflasense_common.node_main import run_node
@@ -27,7 +27,7 @@ from .calibration import choose_calibration, fill_camera_info
 from .config import CameraConfig
 
 
-class CameraNode(Node):
+class CameraNode(GraphNode):
     """See the module docstring."""
 
     def __init__(self, **kwargs: Any) -> None:

@@ -33,10 +33,9 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from rclpy.node import Node
-
 from inflasense_common.contract import P_ATM_PA, qos
 from inflasense_common.diagnostics import OK, WARN, Diagnostics, RateCounter
+from inflasense_common.graph_node import GraphNode
 from inflasense_common.lockstep import (
     LockstepGate,
     LockstepReporter,
@@ -197,7 +196,7 @@ def quality_of(msg: Any) -> Quality | None:
     return None if got is None else Quality(*got)
 
 
-class ElongationNode(Node):
+class ElongationNode(GraphNode):
     """The elongation loop as a node (a thin shell over :class:`ElongationController` and
     :class:`~inflasense_elongation_ctrl.guard.FeedbackGuard`)."""
 

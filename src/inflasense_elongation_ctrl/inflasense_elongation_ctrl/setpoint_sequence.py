@@ -168,10 +168,10 @@ class SequenceConfig:
 def _make_node(**kwargs: Any) -> Any:
     import rclpy
     from geometry_msgs.msg import PointStamped
-    from rclpy.node import Node
 
+    from inflasense_common.graph_node import GraphNode
 
-    class SetpointSequenceNode(Node):
+    class SetpointSequenceNode(GraphNode):
         """Publishes the step in force; republishes it; exits when done if asked."""
 
         def __init__(self) -> None:

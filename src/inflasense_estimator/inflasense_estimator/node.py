@@ -26,12 +26,12 @@ from geometry_msgs.msg import (
     PoseArray,
     PoseWithCovarianceStamped,
 )
-from rclpy.node import Node
 from sensor_msgs.msg import Image
 
 from inflasense_common.contract import qos
 from inflasense_common.diagnostics import Diagnostics, RateCounter, stream_status
 from inflasense_common.errors import InflasenseError
+from inflasense_common.graph_node import GraphNode
 from inflasense_common.images import image_to_array
 from inflasense_common.lockstep import LockstepReporter
 from inflasense_common.messages import pose_array, quality_array
@@ -66,7 +66,7 @@ class EstimatorConfig:
               'guard_threshold', '>= 0 (0: the model\'s own)', self.guard_threshold)
 
 
-class EstimatorNode(Node):
+class EstimatorNode(GraphNode):
     """Predicts the position from every feature vector; bad vectors are counted and skipped."""
 
     def __init__(self, **kwargs: Any) -> None:

@@ -6,11 +6,11 @@ from typing import Any
 
 import cv2
 import numpy as np
-from rclpy.node import Node
 from sensor_msgs.msg import Image
 
 from inflasense_common.contract import qos
 from inflasense_common.diagnostics import Diagnostics, RateCounter, stream_status
+from inflasense_common.graph_node import GraphNode
 from inflasense_common.images import ImageError, array_to_image, image_to_array
 from inflasense_common.lockstep import LockstepReporter
 from inflasense_common.node_main import run_node
@@ -42,7 +42,7 @@ class FeaturesConfig:
         check(self.height >= 0, 'height', '>= 0', self.height)
 
 
-class FeaturesNode(Node):
+class FeaturesNode(GraphNode):
     """Computes the feature vector of every image; bad images are logged, counted, skipped."""
 
     def __init__(self, **kwargs: Any) -> None:

@@ -18,12 +18,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from rclpy.node import Node
-
 from inflasense_common.backend import create_backend
 from inflasense_common.contract import FRAME_BASE, qos
 from inflasense_common.diagnostics import ERROR, OK, WARN, Diagnostics
 from inflasense_common.driver import DriverReadLoop
+from inflasense_common.graph_node import GraphNode
 from inflasense_common.lockstep import LockstepReporter
 from inflasense_common.messages import pose_array, pose_stamped
 from inflasense_common.node_main import run_node
@@ -119,7 +118,7 @@ class _PosePublishers:
             self.shape.publish(shape)
 
 
-class MocapNode(Node):
+class MocapNode(GraphNode):
     """Reads the backend in its own thread and publishes /mocap/pose and /mocap/shape."""
 
     def __init__(self, **kwargs: Any) -> None:

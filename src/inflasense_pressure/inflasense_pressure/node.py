@@ -19,11 +19,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from rclpy.duration import Duration
-from rclpy.node import Node
 
 from inflasense_common.backend import create_backend
 from inflasense_common.contract import P_ATM_PA, qos
 from inflasense_common.diagnostics import ERROR, OK, WARN, Diagnostics, RateCounter
+from inflasense_common.graph_node import GraphNode
 from inflasense_common.lockstep import (
     LockstepGate,
     LockstepReporter,
@@ -157,7 +157,7 @@ class PressureConfig:
             valve_min_duty=self.valve_min_duty, valve_duty_offset=self.valve_duty_offset)
 
 
-class PressureNode(Node):
+class PressureNode(GraphNode):
     """The pressure loop as a node (a thin shell over :class:`PressureLoop`)."""
 
     def __init__(self, **kwargs: Any) -> None:

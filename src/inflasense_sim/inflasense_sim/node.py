@@ -35,12 +35,12 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
-from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure
 from std_msgs.msg import Float32MultiArray, Float64MultiArray, MultiArrayDimension
 
 from inflasense_common.contract import FRAME_BASE, P_ATM_PA, qos
 from inflasense_common.diagnostics import OK, WARN, Diagnostics, RateCounter
+from inflasense_common.graph_node import GraphNode
 from inflasense_common.lockstep import (
     ANSWERS_TOPIC,
     LOCKSTEP_TOPIC,
@@ -159,7 +159,7 @@ def pressure_msg(state: SimState) -> Any:
     return msg
 
 
-class SimNode(Node):
+class SimNode(GraphNode):
     """Runs :class:`~inflasense_sim.scenarios.Simulation` in lockstep or against the wall clock."""
 
     def __init__(self, **kwargs: Any) -> None:

@@ -13,13 +13,13 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from rclpy.node import Node
 from sensor_msgs.msg import Range
 
 from inflasense_common.backend import create_backend
 from inflasense_common.contract import FRAME_TOF, qos
 from inflasense_common.diagnostics import ERROR, OK, WARN, Diagnostics
 from inflasense_common.driver import DriverReadLoop
+from inflasense_common.graph_node import GraphNode
 from inflasense_common.lockstep import LockstepReporter
 from inflasense_common.node_main import run_node
 from inflasense_common.params import check, declare_config
@@ -100,7 +100,7 @@ def range_msg(reading: RangeReading, cfg: TofConfig) -> Any:
     return msg
 
 
-class TofNode(Node):
+class TofNode(GraphNode):
     """Reads the backend in its own thread and publishes /tof/range."""
 
     def __init__(self, **kwargs: Any) -> None:
