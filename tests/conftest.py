@@ -41,7 +41,10 @@ def wait_until(pred: Callable[[], Any], timeout: float,
         if v:
             return v
         if time.monotonic() > deadline:
-            text = what() if callable(what) else what
+            try:
+                text = what() if callable(what) else what
+            except Exception as exc:   # the timeout is the failure, not the message's
+                text = f'(its message failed: {exc!r})'
             pytest.fail(f'timed out after {timeout:.1f} s waiting for {text}')
         time.sleep(poll)
 

@@ -20,3 +20,9 @@ def test_a_callable_message_is_read_at_the_deadline_not_at_the_start():
 def test_the_first_truthy_value_is_returned():
     values = iter([0, '', 'ready', 'later'])
     assert wait_until(lambda: next(values), 1.0, 'a value', poll=0.0) == 'ready'
+
+
+def test_a_message_that_fails_does_not_replace_the_timeout():
+    with pytest.raises(pytest.fail.Exception) as ei:
+        wait_until(lambda: False, 0.02, lambda: {}['missing'], poll=0.01)
+    assert 'timed out after' in str(ei.value) and 'its message failed' in str(ei.value)

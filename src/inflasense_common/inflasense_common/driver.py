@@ -78,11 +78,16 @@ class DriverReadLoop:
                 time.sleep(max(0.0, next_t - time.monotonic()))
 
     def values(self, **extra: Any) -> tuple[float, dict[str, Any]]:
-        """(rate in Hz, the diagnostics values: rate, count, ``extra``, backend status, error)."""
+        """(rate in Hz, the diagnostics values: rate, count, ``extra``, backend status, error).
+
+        ``last_error`` is the backend's while it reports one, else the loop's own last error.
+        """
         rate = self.rate.rate_hz()
         values: dict[str, Any] = {'rate_hz': f'{rate:.1f}', 'published': self.rate.total, **extra}
         values.update(self.backend.status())
-        if self.last_error:
+        # the device's own error while it has one (it is cleared by the device's next good
+        # data); otherwise the loop's last (a rejected /sim/state, a backend exception)
+        if self.last_error and not values.get('last_error'):
             values['last_error'] = self.last_error
         return rate, values
 

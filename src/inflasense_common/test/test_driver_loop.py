@@ -68,3 +68,15 @@ def test_a_publish_failing_on_a_shut_down_context_ends_the_thread_quietly():
 def test_a_publish_failing_without_a_shutdown_is_raised():
     errors = _run(_Context(ok_for_s=None))
     assert len(errors) == 1 and 'Unable to convert' in str(errors[0])
+
+
+def test_the_device_error_shows_while_it_lasts_then_the_loop_error():
+    backend = _Backend()
+    status = {'last_error': 'VL6180X RESULT__INTERRUPT_STATUS_GPIO (0x04F) did not signal'}
+    backend.status = lambda: dict(status)
+    loop = DriverReadLoop(_Node(_Context(None)), backend, _FailingPublisher(_Context(None)),
+                          lambda i: i, name='test_read')
+    loop.report('bad /sim/state: 3 values')        # the loop's own, earlier
+    assert '0x04F' in loop.values()[1]['last_error']
+    status['last_error'] = ''                        # the device's next good data cleared it
+    assert loop.values()[1]['last_error'] == 'bad /sim/state: 3 values'

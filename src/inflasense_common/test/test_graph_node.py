@@ -24,14 +24,15 @@ def test_no_default_event_handlers_unless_asked_for(context):
     plain = Node('plain', context=context)
     node = GraphNode('graph', context=context)
     try:
-        # rclpy's defaults: incompatible QoS and incompatible type, on both kinds of endpoint
-        assert len(plain.create_publisher(Msg, 'a', 1).event_handlers) == 2
-        assert len(plain.create_subscription(Msg, 'a', lambda m: None, 1).event_handlers) == 2
+        # rclpy's defaults (incompatible QoS, and incompatible type where the RMW has it)
+        n_pub = len(plain.create_publisher(Msg, 'a', 1).event_handlers)
+        n_sub = len(plain.create_subscription(Msg, 'a', lambda m: None, 1).event_handlers)
+        assert n_pub >= 1 and n_sub >= 1
         assert node.create_publisher(Msg, 'a', 1).event_handlers == []
         assert node.create_subscription(Msg, 'a', lambda m: None, 1).event_handlers == []
         asked = node.create_publisher(
             Msg, 'b', 1, event_callbacks=PublisherEventCallbacks(matched=lambda e: None))
-        assert len(asked.event_handlers) == 3        # the matched handler, and the defaults
+        assert len(asked.event_handlers) == n_pub + 1    # the matched handler, and the defaults
         sub = node.create_subscription(
             Msg, 'b', lambda m: None, 1,
             event_callbacks=SubscriptionEventCallbacks(matched=lambda e: None,

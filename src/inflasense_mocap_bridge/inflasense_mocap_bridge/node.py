@@ -154,8 +154,7 @@ class MocapNode(GraphNode):
     def _diagnostics(self) -> tuple[int, str, dict[str, Any]]:
         rate, values = self._reader.values(occluded=self._occluded)
         if rate <= 0.0:
-            # ERROR while the device or the reading thread reports a fault (values carry both)
-            return ERROR if values.get('last_error') else WARN, 'no frames', values
+            return ERROR if self._reader.last_error else WARN, 'no frames', values
         return OK, 'ok', values
 
     def close(self) -> None:

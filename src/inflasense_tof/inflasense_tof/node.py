@@ -106,7 +106,6 @@ class TofNode(GraphNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('tof_node', **kwargs)
         self.cfg = declare_config(self, TofConfig)
-        self._last_error = ''
         self.backend = create_backend(self, BACKENDS, self.cfg, on_bad_state=self._bad_state)
         # lockstep: the plant may run this far ahead of the last state measured
         self.lockstep = LockstepReporter(self, state_lead_s=0.1,
@@ -132,7 +131,7 @@ class TofNode(GraphNode):
         rate, values = self._reader.values(
             status_counts=dict(sorted(self._status_counts.items())))
         if rate <= 0.0:
-            # ERROR while the device or the reading thread reports a fault (values carry both)
+            # ERROR while the sensor or the reading thread reports a fault (values carry both)
             return ERROR if values.get('last_error') else WARN, 'no readings', values
         valid = self._status_counts.get(0, 0)
         total = sum(self._status_counts.values())
