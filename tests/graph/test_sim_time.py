@@ -123,9 +123,14 @@ def test_realtime_runs_on_the_wall_clock(model_path, tmp_path, procs, probe):
     run = procs.cli('launch', 'sim', '--realtime', '--record', str(bag),
                     '-p', f'estimator_node.model_path:={model_path}')
     # the nodes start within seconds, or tens of seconds on a loaded machine: run until the
-    # estimates flow, then stop as a user would (Ctrl-C)
-    wait_until(lambda: probe.count('/estimate/position') >= 30 or run.popen.poll() is not None,
+    # estimates flow and the recorder has subscribed to them (it subscribes as publishers
+    # appear, after the probe), then 30 estimates more, then stop as a user would (Ctrl-C)
+    run.wait_for_output("[record] Subscribed to topic '/estimate/position'", 120)
+    wait_until(lambda: probe.count('/estimate/position') >= 1 or run.popen.poll() is not None,
                120, 'estimates from the launch on the wall clock')
+    n0 = probe.count('/estimate/position')
+    wait_until(lambda: probe.count('/estimate/position') >= n0 + 30
+               or run.popen.poll() is not None, 60, '30 estimates after the recorder subscribed')
     assert run.stop(timeout=40) == 0, run.output[-4000:]
     assert 'every process stopped cleanly' in run.output, run.output[-3000:]
     msgs = messages(bag)
