@@ -19,10 +19,27 @@ ROOT = Path(__file__).resolve().parents[1]
 #: real rosbag2 recordings (see fixtures/rosbag2/README.md)
 FIXTURES = ROOT / 'tests' / 'fixtures' / 'rosbag2'
 
-# Every test run gets its own ROS_DOMAIN_ID (parallel runs must not cross-talk) and DDS discovery
-# stays on localhost. Set before rclpy is imported anywhere.
-os.environ['ROS_DOMAIN_ID'] = os.environ.get(
-    'INFLASENSE_TEST_DOMAIN', str(random.Random(os.getpid() ^ time.time_ns()).randint(10, 99)))
+
+
+def _test_domain() -> int:
+    """This process's ROS_DOMAIN_ID: the run's base (``INFLASENSE_TEST_DOMAIN``, else drawn
+    at random in 10-89) plus the pytest-xdist worker's number (gw0 0, gw1 1, ...).
+
+    The controlling process draws the base and leaves it in the environment, which its workers
+    inherit: the workers of one run never share a domain, and neither do two runs (but by the
+    draw).
+    """
+    base = os.environ.get('INFLASENSE_TEST_DOMAIN')
+    if base is None:
+        base = str(random.Random(os.getpid() ^ time.time_ns()).randint(10, 89))
+        os.environ['INFLASENSE_TEST_DOMAIN'] = base
+    worker = os.environ.get('PYTEST_XDIST_WORKER', 'gw0')
+    return int(base) + int(worker.removeprefix('gw') or 0)
+
+
+# Every test run gets its own ROS_DOMAIN_ID (parallel runs must not cross-talk, nor the workers
+# of one run) and DDS discovery stays on localhost. Set before rclpy is imported anywhere.
+os.environ['ROS_DOMAIN_ID'] = str(_test_domain())
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('PYTHONUNBUFFERED', '1')
 

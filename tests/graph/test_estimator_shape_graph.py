@@ -1,6 +1,7 @@
 """estimator_node with the shape head and the guard, as a real process: /estimate/pose,
-/estimate/shape and /estimate/quality for every image, equal to the offline prediction; an
-image unlike the training data is flagged."""
+/estimate/shape and /estimate/quality for every image, equal to the offline prediction (the
+point of interest and the lid's centre blended with the SVRs' point); an image unlike the
+training data is flagged."""
 from __future__ import annotations
 
 import numpy as np
@@ -34,6 +35,8 @@ def model_file(tmp_path_factory):
     X = np.array([extract_features(render(p, H, W), 3) for p in pos])
     base = fit_model(X, pos * 1000.0, 3)
     model, _ = fit_shape(base, X, _shape_targets(pos), progress=False, landmarks=200)
+    # weights of the SVRs in the point of interest (calibration runs would set them)
+    model.shape.poi_blend = np.array([0.5, 0.25, 1.0])
     return model.save(tmp_path_factory.mktemp('model') / 'm.npz')
 
 
@@ -92,7 +95,10 @@ def test_pose_shape_and_quality_of_every_image(procs, probe, model_file):
         Z = model.standardize(vec)
         score = model.guard.score(Z)
         y, sd = model.shape.predict(Z, score)
+        head_poi = y[0, :3].copy()
+        y = model.shape.blend_poi(y, model.to_xyz(model.predict_standardized_mm(Z)))
         y, sd = y[0], sd[0]
+        assert not np.allclose(y[:3], head_poi, atol=1e-6)    # the blend moved it
         pose = got('/estimate/pose')[t]
         assert pose.header.frame_id == 'inflasense_camera'
         p = pose.pose.pose.position

@@ -24,6 +24,7 @@ from conftest import wait_until
 from helpers.reliability_model import sim_model
 
 from inflasense_common.contract import P_ATM_PA
+from inflasense_common.stamps import to_ns
 
 pytestmark = pytest.mark.graph
 
@@ -143,11 +144,14 @@ def test_camera_and_mocap_dropouts_and_a_crashed_controller(procs, probe, model_
     os.kill(mocap, signal.SIGSTOP)
     try:
         t_stop = time.monotonic()
+        stop_ns = time.time_ns()
         time_gap = t_stop + 1.5
         wait_until(lambda: time.monotonic() > time_gap, 5, '1.5 s of dropout')
-        # what was in flight when it stopped has arrived within 0.5 s
-        n_mocap = sum(1 for t, _ in probe.received['/mocap/pose'] if t > t_stop + 0.5)
-        assert n_mocap == 0
+        # nothing is published while it is stopped: no pose stamped (wall clock, --realtime)
+        # after the stop, beyond a batch of states; what was in flight may still be arriving
+        late = [to_ns(m.header.stamp) for m in probe.messages('/mocap/pose')
+                if to_ns(m.header.stamp) > stop_ns + 100_000_000]
+        assert not late, f'{len(late)} /mocap/pose stamped after the SIGSTOP'
         flows_again(probe, '/estimate/position', t_stop + 0.5, 10, 'estimates during dropout', p)
     finally:
         os.kill(mocap, signal.SIGCONT)

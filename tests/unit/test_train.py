@@ -174,6 +174,9 @@ def test_train_with_calibration_gives_the_shape_head_and_the_guard(tmp_path, sha
     assert np.allclose(m.shape.q90, np.maximum(np.maximum(iv['q90_oof'],
                                                           iv['q90_calibration']), 1e-3))
     assert 'shape head and guard' in rep.text()
+    # the calibration run also sets the SVRs' weights in the pose's point of interest
+    assert m.shape.poi_blend.tolist() == rep.shape_cv['poi_blend']['weights']
+    assert 'point of interest: the SVRs weigh' in rep.text()
     no = train([shape_bags[0]], tmp_path / 'n.npz', progress=False, shape=False)
     assert no.model.shape is None and 'no /mocap/shape' not in no.text()
 

@@ -11,8 +11,10 @@ learned arrays, so a model file is data only:
   ``meta_json``: the UTF-8 bytes of a JSON object with the format and feature versions, S, the
   per-axis intercept, gamma, eps and C, and what the model was trained on.
 - Format version 2 adds, optionally, the shape head (``shape_*`` arrays, ``meta.shape``) and the
-  guard (``guard_reference``, ``meta.guard``). Version 1 files (the SVRs only) are still read;
-  a file of a newer version is refused.
+  guard (``guard_reference``, ``meta.guard``); version 3 the weights of the SVRs in the shape
+  head's point of interest (``shape_poi_blend``). Version 1 files (the SVRs only) and version 2
+  files (the weights 0: the head's own point) are still read; a file of a newer version is
+  refused.
 
 Loading checks every field (shapes, finite values, versions, S) and raises :class:`ModelError`
 with a one-line message naming the file.
@@ -35,9 +37,9 @@ from inflasense_features.features import FEATURE_VERSION, n_features
 from .shape import Guard, ShapeHead, guard_from_arrays, head_from_arrays
 
 MODEL_FORMAT = 'inflasense-svr'
-MODEL_FORMAT_VERSION = 2
+MODEL_FORMAT_VERSION = 3
 #: versions this build reads
-READABLE_VERSIONS = (1, 2)
+READABLE_VERSIONS = (1, 2, 3)
 AXES = ('x', 'y', 'z')
 
 
@@ -150,6 +152,15 @@ class PositionModel:
         return PositionModel(self.S, self.mean, self.std, {a: self.axes[a] for a in axes},
                              self.meta, self.shape, self.guard)
 
+    def to_xyz(self, r_mm: np.ndarray) -> np.ndarray:
+        """Positions (n, len(axes)) of :meth:`predict_mm` as (n, 3) x, y, z columns, NaN for
+        an axis this model does not have."""
+        r_mm = np.atleast_2d(r_mm)
+        out = np.full((r_mm.shape[0], 3), np.nan)
+        for k, a in enumerate(self.axes):
+            out[:, AXES.index(a)] = r_mm[:, k]
+        return out
+
     def standardize(self, X: np.ndarray) -> np.ndarray:
         """Raw feature rows -> the standardized space of the heads and the guard (2-D)."""
         X = np.asarray(X, dtype=np.float64)
@@ -250,8 +261,9 @@ def _from_arrays(path: Path, arrays: dict[str, np.ndarray], S: int | None) -> Po
         raise fail('not an inflasense model file')
     version = meta.get('format_version')
     if version not in READABLE_VERSIONS or isinstance(version, bool):
+        *first, last = map(str, READABLE_VERSIONS)
         raise fail(f'model format version {version!r}, this build reads '
-                   f'{" and ".join(map(str, READABLE_VERSIONS))}')
+                   f'{", ".join(first)} and {last}')
     if meta.get('feature_version') != FEATURE_VERSION:
         raise fail(f'trained on feature version {meta.get("feature_version")!r}, '
                    f'these features are version {FEATURE_VERSION}')
@@ -301,7 +313,7 @@ def _from_arrays(path: Path, arrays: dict[str, np.ndarray], S: int | None) -> Po
     if version >= 2 and meta.get('shape') is not None:
         if not isinstance(meta['shape'], dict):
             raise fail('bad shape metadata')
-        shape = head_from_arrays(arrays, meta['shape'], nf, fail)
+        shape = head_from_arrays(arrays, meta['shape'], nf, fail, with_blend=version >= 3)
     if version >= 2 and meta.get('guard') is not None:
         if not isinstance(meta['guard'], dict):
             raise fail('bad guard metadata')

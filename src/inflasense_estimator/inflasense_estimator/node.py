@@ -5,8 +5,10 @@ With a model that has the shape head and the guard (trained on bags with /mocap/
 feature vector also gives, with the same header:
 
 - /estimate/pose (geometry_msgs/PoseWithCovarianceStamped): the point of interest and the lid's
-  orientation, from the shape head; the covariance's diagonal holds the calibrated variances
-  (x, y, z in m^2, rotation about x, y, z in rad^2), the rest is 0.
+  orientation, from the shape head, the point moved toward the SVRs' estimate by the model's
+  per-axis weights (learned on calibration runs; the lid's centre on /estimate/shape moves with
+  it); the covariance's diagonal holds the calibrated variances (x, y, z in m^2, rotation about
+  x, y, z in rad^2), the rest is 0.
 - /estimate/shape (geometry_msgs/PoseArray): every layer's centre and orientation, base up, the
   lid last (the order of /mocap/shape).
 - /estimate/quality (diagnostic_msgs/DiagnosticArray): one status 'estimator_node: image
@@ -146,6 +148,7 @@ class EstimatorNode(GraphNode):
             score = None if self.guard is None else float(self.guard.score(Z)[0])
             if self.shape is not None:
                 y, sd = self.shape.predict(Z, score)
+                y = self.shape.blend_poi(y, self.model.to_xyz(r_mm))
                 self._publish_shape(msg.header, y[0], sd[0])
             if score is not None:
                 self._publish_quality(msg.header, score)

@@ -123,13 +123,35 @@ class ShapeHead:
     gamma: float
     alpha: float
     outputs: tuple[str, ...] = OUTPUTS
+    #: per axis x, y, z, the weight of the SVRs' point of interest in the published one
+    #: (:meth:`blend_poi`; 0: the head's own)
+    poi_blend: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.centers_sq = np.einsum('ij,ij->i', self.centers, self.centers)
+        self.poi_blend = (np.zeros(3) if self.poi_blend is None
+                          else np.asarray(self.poi_blend, dtype=np.float64).reshape(3))
 
     @property
     def n_outputs(self) -> int:
         return len(self.outputs)
+
+    @property
+    def n_layers(self) -> int:
+        return (self.n_outputs - 3) // 6
+
+    def blend_poi(self, y: np.ndarray, svr_mm: np.ndarray) -> np.ndarray:
+        """The outputs ``y`` (n, n_out) of :meth:`predict` with the point of interest moved
+        toward the SVRs' estimate ``svr_mm`` (n, 3; NaN for an axis without an SVR) by
+        ``poi_blend`` per axis, and the lid's centre moved with it (it is the same body, 5 mm
+        below). With the weights at 0, or no SVR for an axis, ``y`` is unchanged there."""
+        delta = self.poi_blend * (np.asarray(svr_mm, dtype=np.float64) - y[:, :3])
+        delta = np.where(np.isfinite(delta), delta, 0.0)
+        out = np.array(y, dtype=np.float64)
+        out[:, :3] += delta
+        lid = layer_slice(self.n_layers - 1).start
+        out[:, lid:lid + 3] += delta
+        return out
 
     def kernel(self, Z: np.ndarray) -> np.ndarray:
         return rbf_rows(Z, self.centers, self.centers_sq, self.gamma)
@@ -150,7 +172,8 @@ class ShapeHead:
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {'shape_centers': self.centers, 'shape_weights': self.weights,
-                'shape_intercept': self.intercept, 'shape_q90': self.q90}
+                'shape_intercept': self.intercept, 'shape_q90': self.q90,
+                'shape_poi_blend': self.poi_blend}
 
     def meta(self) -> dict[str, Any]:
         return {'gamma': self.gamma, 'alpha': self.alpha, 'outputs': list(self.outputs),
@@ -230,6 +253,23 @@ def fit_shape_head(Z: np.ndarray, Y: np.ndarray, *, gamma: float, alpha: float =
     return head, oof
 
 
+def fit_poi_blend(head_err: np.ndarray, svr_err: np.ndarray) -> np.ndarray:
+    """Per axis, the weight ``w`` in [0, 1] for which ``w svr + (1 - w) head`` has the least
+    squared error, from the errors (n, 3) of both on held-out runs (NaN in ``svr_err`` for an
+    axis without an SVR: its weight is 0).
+
+    The blend's error is ``e_h - w (e_h - e_s)``, least at ``w = sum(e_h d) / sum(d^2)`` with
+    ``d = e_h - e_s``; a weight outside [0, 1] would extrapolate past one of the two.
+    """
+    d = head_err - svr_err
+    ok = np.isfinite(d).all(axis=0)
+    d = np.where(ok, d, 0.0)
+    den = (d * d).sum(axis=0)
+    num = (np.where(ok, head_err, 0.0) * d).sum(axis=0)
+    w = np.divide(num, den, out=np.zeros_like(num), where=den > 0)
+    return np.clip(w, 0.0, 1.0)
+
+
 def calibrate(head: ShapeHead, oof_error: np.ndarray, oof_score: np.ndarray,
               held_out: Sequence[tuple[np.ndarray, np.ndarray]] = ()) -> dict[str, Any]:
     """Set the head's intervals (in place) from held-out errors.
@@ -262,8 +302,10 @@ def calibrate(head: ShapeHead, oof_error: np.ndarray, oof_score: np.ndarray,
 
 
 def head_from_arrays(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any],
-                     n_features: int, fail: Callable[[str], Exception]) -> ShapeHead:
-    """The head stored in a model file (checked: shapes, finite values)."""
+                     n_features: int, fail: Callable[[str], Exception],
+                     with_blend: bool = True) -> ShapeHead:
+    """The head stored in a model file (checked: shapes, finite values). ``with_blend``: the
+    file holds ``shape_poi_blend`` (format version 3; before it, the weights are 0)."""
     outputs = meta.get('outputs')
     if not isinstance(outputs, list) or not outputs or not all(isinstance(o, str)
                                                                for o in outputs):
@@ -293,8 +335,17 @@ def head_from_arrays(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any],
         raise fail('shape head: gamma, alpha and score_ref expected') from None
     if not all(v > 0 and math.isfinite(v) for v in (gamma, ref)) or (got['shape_q90'] <= 0).any():
         raise fail('shape head: gamma, score_ref and the interval factors must be > 0')
+    blend = None
+    if with_blend:
+        blend = arrays.get('shape_poi_blend')
+        if blend is None or blend.shape != (3,) or blend.dtype.kind != 'f':
+            raise fail(f"shape head: array 'shape_poi_blend' missing or of shape "
+                       f'{None if blend is None else blend.shape}')
+        if not (np.isfinite(blend).all() and ((blend >= 0) & (blend <= 1)).all()):
+            raise fail(f'shape head: the point-of-interest weights {blend.tolist()} must lie '
+                       f'in [0, 1]')
     return ShapeHead(got['shape_centers'], got['shape_weights'], got['shape_intercept'],
-                     got['shape_q90'], ref, gamma, alpha, tuple(outputs))
+                     got['shape_q90'], ref, gamma, alpha, tuple(outputs), blend)
 
 
 # -- the out-of-distribution guard -------------------------------------------------------------

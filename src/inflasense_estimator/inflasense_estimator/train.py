@@ -31,6 +31,7 @@ from .shape import (
     OUTPUTS,
     calibrate,
     fit_guard,
+    fit_poi_blend,
     fit_shape_head,
     layer_slice,
     output_names,
@@ -233,6 +234,15 @@ class TrainReport:
                                                               cv['layer_rmse_mm'])
                          + f' mm, lid tilt {cv["lid_tilt_rmse_deg"]:.2f} deg; guard threshold '
                          f'{cv["guard_threshold"]:.3g}')
+            if 'poi_blend' in cv:
+                b = cv['poi_blend']
+
+                def mm(key: str) -> str:
+                    return ' / '.join(f'{v:.2f}' for v in b[key])
+                lines.append('point of interest: the SVRs weigh ' + ' / '.join(
+                    f'{v:.2f}' for v in b['weights']) + ' (x / y / z) beside the shape head; '
+                    f'on the calibration runs RMSE {mm("blend_rmse_mm")} mm (head '
+                    f'{mm("head_rmse_mm")}, SVRs {mm("svr_rmse_mm")})')
         elif self.model.shape is None and self.shape_asked:
             lines.append('no /mocap/shape in the bags: the model has no shape head and no guard')
         lines.append(f'model (S={self.model.S}) written to {self.model_path}')
@@ -420,12 +430,31 @@ def fit_shape(model: PositionModel, X: np.ndarray, Y: np.ndarray, *, progress: b
         head, oof = fit_shape_head(Z, Y, gamma=g, alpha=alpha, landmarks=landmarks,
                                    folds=folds, outputs=outputs, progress=bar.update)
     guard, guard_oof = fit_guard(Z, folds=folds)
-    held = []
+    runs = []
     for Xc, Yc in calibration:
         Zc = model.standardize(Xc)
-        held.append((head.predict(Zc)[0] - Yc, guard.score(Zc)))
+        runs.append((Yc, head.predict(Zc)[0], model.to_xyz(model.predict_standardized_mm(Zc)),
+                     guard.score(Zc)))
+    blend: dict[str, Any] = {}
+    if runs:
+        # the SVRs' weight in the point of interest, from the calibration runs: their errors
+        # are another session's, as a test run's will be
+        yc = np.vstack([r[0] for r in runs])
+        yh = np.vstack([r[1] for r in runs])
+        ys = np.vstack([r[2] for r in runs])
+        head.poi_blend = fit_poi_blend(yh[:, :3] - yc[:, :3], ys - yc[:, :3])
+        yb = head.blend_poi(yh, ys)
+
+        def rmse(y: np.ndarray) -> list[float]:
+            return [float(v) for v in np.sqrt(np.nanmean((y - yc[:, :3]) ** 2, axis=0))]
+        blend = {'weights': [float(v) for v in head.poi_blend], 'head_rmse_mm': rmse(yh[:, :3]),
+                 'svr_rmse_mm': rmse(ys), 'blend_rmse_mm': rmse(yb[:, :3])}
+    # the intervals of what is published: the blended point (and lid) on the calibration runs
+    held = [(head.blend_poi(yh, ys) - Yc, sc) for Yc, yh, ys, sc in runs]
     intervals = calibrate(head, oof - Y, guard_oof, held)
     cv = shape_cv_summary(oof, Y)
+    if blend:
+        cv['poi_blend'] = blend
     cv.update({'guard_threshold': guard.threshold,
                'guard_oof_median': float(np.median(guard_oof)),
                'interval_q90': [float(v) for v in head.q90], 'intervals': intervals})

@@ -14,6 +14,8 @@ from inflasense_estimator.shape import (
     calibrate,
     conformal_factor,
     fit_guard,
+    fit_poi_blend,
+    layer_slice,
     quat_to_rotvec_deg,
     rotvec_deg_to_quat,
     tilt_error_deg,
@@ -119,6 +121,71 @@ def test_calibration_keeps_the_wider_of_out_of_fold_and_held_out_runs():
     assert head.q90[1] == pytest.approx(info['q90_oof'][1])
 
 
+def test_the_blend_weight_leans_on_whichever_estimate_erred_less():
+    rng = np.random.default_rng(3)
+    n = 4000
+    truth_noise = rng.normal(0, 1, (n, 3))
+    # x: the SVRs far better; y: the head far better; z: two independent errors of one size
+    head = np.stack([truth_noise[:, 0] * 3, truth_noise[:, 1] * 0.3, rng.normal(0, 1, n)], 1)
+    svr = np.stack([rng.normal(0, 0.3, n), rng.normal(0, 3, n), rng.normal(0, 1, n)], 1)
+    w = fit_poi_blend(head, svr)
+    assert w[0] > 0.95 and w[1] < 0.05 and w[2] == pytest.approx(0.5, abs=0.05)
+    # the least-squares weight, checked against a fine scan
+    grid = np.linspace(0, 1, 1001)
+    best = [grid[np.argmin([np.mean((g * svr[:, k] + (1 - g) * head[:, k]) ** 2)
+                            for g in grid])] for k in range(3)]
+    assert w == pytest.approx(best, abs=2e-3)
+    # an axis without an SVR (NaN) keeps the head: weight 0
+    svr[:, 1] = np.nan
+    assert fit_poi_blend(head, svr)[1] == 0.0
+
+
+def test_the_blended_point_moves_the_lid_centre_with_it_and_nothing_else(trained):
+    X, _, model, _ = trained
+    head = model.shape
+    y, _ = head.predict(model.standardize(X[:20]))
+    svr = y[:, :3] + [4.0, -2.0, 1.0]
+    saved = head.poi_blend.copy()
+    try:
+        head.poi_blend = np.array([0.5, 1.0, 0.0])
+        out = head.blend_poi(y, svr)
+        delta = np.array([2.0, -2.0, 0.0])
+        lid = layer_slice(3)
+        assert np.allclose(out[:, :3], y[:, :3] + delta)
+        assert np.allclose(out[:, lid][:, :3], y[:, lid][:, :3] + delta)
+        rest = np.ones(y.shape[1], bool)
+        rest[:3] = False
+        rest[lid.start:lid.start + 3] = False
+        assert np.array_equal(out[:, rest], y[:, rest])
+        # no SVR for x and y (the z-only mode): only z can move, and its weight is 0 here
+        svr[:, :2] = np.nan
+        assert np.array_equal(head.blend_poi(y, svr), y)
+    finally:
+        head.poi_blend = saved
+
+
+def test_calibration_runs_set_the_blend_and_the_intervals_of_the_blended_point():
+    X, Y = _stack(1500, 0)
+    base = fit_model(X, Y[:, :3], 2)
+    Xc, Yc = _stack(600, 7)
+    model, cv = fit_shape(base, X, Y, progress=False, landmarks=400, calibration=[(Xc, Yc)])
+    b = cv['poi_blend']
+    w = np.array(b['weights'])
+    assert np.array_equal(w, model.shape.poi_blend) and np.all((w >= 0) & (w <= 1))
+    # the least-squares weight on the calibration run: no worse there than either estimate
+    assert np.all(np.array(b['blend_rmse_mm']) <= np.minimum(b['head_rmse_mm'],
+                                                             b['svr_rmse_mm']) + 1e-9)
+    # the point's calibration quantile is that of the blended point's errors
+    Zc = model.standardize(Xc)
+    yb = model.shape.blend_poi(model.shape.predict(Zc)[0],
+                               model.to_xyz(model.predict_standardized_mm(Zc)))
+    ratio = np.abs(yb - Yc) / model.shape.scale(model.guard.score(Zc))[:, None]
+    assert cv['intervals']['q90_calibration'] == pytest.approx(
+        conformal_factor(ratio).tolist())
+    # without calibration runs the head's own point is published
+    assert 'poi_blend' not in fit_shape(base, X, Y, progress=False, landmarks=400)[1]
+
+
 def test_the_guard_flags_what_it_never_saw_and_passes_what_it_did(trained):
     X, _, model, cv = trained
     Xt, _ = _stack(1000, 3)
@@ -155,10 +222,13 @@ def test_the_guard_weighs_a_narrow_direction_as_much_as_a_wide_one():
     assert guard.score(wide * 1.5)[0] < guard.threshold
 
 
-def test_version_2_file_round_trip(trained, tmp_path):
+def test_version_3_file_round_trip(trained, tmp_path):
     X, _, model, _ = trained
+    model.shape.poi_blend = np.array([0.25, 0.0, 1.0])
     path = model.save(tmp_path / 'm.npz')
+    model.shape.poi_blend = np.zeros(3)
     back = PositionModel.load(path)
+    assert back.shape.poi_blend.tolist() == [0.25, 0.0, 1.0]
     Z = back.standardize(X[:10])
     a, sa = back.shape.predict(Z)
     b, sb = model.shape.predict(model.standardize(X[:10]))
@@ -195,8 +265,24 @@ def test_a_version_1_file_is_read_as_the_svrs_alone(trained, tmp_path):
     assert np.array_equal(old.predict_mm(X[:5]), model.predict_mm(X[:5]))
 
 
+def test_a_version_2_file_gives_the_heads_own_point(trained, tmp_path):
+    _, _, model, _ = trained
+    model.shape.poi_blend = np.array([0.5, 0.5, 0.5])
+    path = model.save(tmp_path / 'm.npz')
+    model.shape.poi_blend = np.zeros(3)
+
+    def to_v2(arrays, meta):
+        del arrays['shape_poi_blend']
+        meta['format_version'] = 2
+    old = PositionModel.load(_rewrite(path, tmp_path / 'v2.npz', to_v2))
+    assert old.shape.poi_blend.tolist() == [0.0, 0.0, 0.0]
+
+
 @pytest.mark.parametrize('change, words', [
-    (lambda a, m: m.update(format_version=3), 'format version 3'),
+    (lambda a, m: m.update(format_version=4), 'format version 4, this build reads 1, 2 and 3'),
+    (lambda a, m: a.pop('shape_poi_blend'), "'shape_poi_blend' missing"),
+    (lambda a, m: a.__setitem__('shape_poi_blend', np.array([0.5, 1.5, 0.0])),
+     r'weights \[0.5, 1.5, 0.0\] must lie in \[0, 1\]'),
     (lambda a, m: a.pop('shape_weights'), "'shape_weights'"),
     (lambda a, m: a.__setitem__('shape_q90', -a['shape_q90']), 'interval factors'),
     (lambda a, m: m['shape'].pop('score_ref'), 'score_ref'),
@@ -206,7 +292,7 @@ def test_a_version_1_file_is_read_as_the_svrs_alone(trained, tmp_path):
     (lambda a, m: a.pop('guard_whiten'), 'guard_whiten'),
     (lambda a, m: m['shape'].update(outputs='x'), 'outputs'),
 ])
-def test_damaged_version_2_files_are_refused(trained, tmp_path, change, words):
+def test_damaged_version_3_files_are_refused(trained, tmp_path, change, words):
     _, _, model, _ = trained
     path = model.save(tmp_path / 'm.npz')
     bad = _rewrite(path, tmp_path / 'bad.npz', change)

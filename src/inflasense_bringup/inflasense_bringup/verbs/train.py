@@ -31,7 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='keep the bags\' features in DIR and reuse them (S = 1..4)')
     parser.add_argument('--calibration', nargs='+', default=[], metavar='BAG',
                         help='held-out runs of other sessions (with /mocap/shape) for the '
-                             'intervals, besides the training run\'s out-of-fold errors')
+                             'intervals, besides the training run\'s out-of-fold errors, and '
+                             'for the SVRs\' weight in the pose\'s point of interest')
     parser.add_argument('--compare-features', metavar='MD',
                         help='also compare pattern-feature combinations for the shape head '
                              '(5-fold CV in blocks of time) and write the table to MD')
