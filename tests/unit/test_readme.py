@@ -130,3 +130,33 @@ def test_every_document_named_is_in_the_repository(path: Path) -> None:
 def test_readme_is_short() -> None:
     n = len(README.read_text().splitlines())
     assert n <= MAX_README_LINES, f'README.md has {n} lines (at most {MAX_README_LINES})'
+
+
+def _headline_rows() -> list[tuple[str, str]]:
+    """(figure, simulation cell) of the README's table of headline figures."""
+    text = README.read_text(encoding='utf-8')
+    head = text.index('| figure | paper | simulation |')
+    rows = []
+    for line in text[head:].splitlines()[2:]:
+        if not line.startswith('|'):
+            break
+        cells = [c.strip() for c in line.strip('|').split('|')]
+        rows.append((cells[0], cells[2]))
+    return rows
+
+
+def test_the_readme_headline_figures_are_those_of_the_generated_results() -> None:
+    """Each figure the README quotes from docs/results.md is there, as it is printed there: a
+    regenerated results file with other figures fails this until the README follows it."""
+    results = (ROOT / 'docs' / 'results.md').read_text(encoding='utf-8')
+    rows = _headline_rows()
+    assert len(rows) >= 4, rows
+    cells = {c.strip() for line in results.splitlines() if line.startswith('|')
+             for c in line.strip('|').split('|')}
+    for figure, value in rows:
+        parts = re.findall(r'-?\d+\.\d+', value)
+        assert parts, (figure, value)
+        # a whole cell of the results, or each of its numbers a whole cell there (the ToF's
+        # two figures are two rows of the results)
+        assert value in cells or all(p in cells for p in parts), \
+            f'README.md: {figure}: {value}, not a figure of docs/results.md'

@@ -407,7 +407,9 @@ def beyond_section(ev: dict[str, Any], faults: dict[str, dict[str, Any]]) -> lis
     lines = ['## Beyond the paper', '',
              'The shape head, its calibrated intervals and the out-of-distribution guard on the '
              'same test run, and the guard on a lateral run of each simulator fault '
-             '(docs/estimator.md):', '']
+             '(docs/estimator.md). The lid position is that of /estimate/pose: the shape '
+             'head\'s point of interest blended per axis with the SVRs\' by the weights the '
+             'calibration run gave:', '']
     return lines + _table(['figure', 'this run', 'target'], rows)
 
 
