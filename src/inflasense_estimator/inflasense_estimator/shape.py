@@ -143,8 +143,8 @@ class ShapeHead:
     def blend_poi(self, y: np.ndarray, svr_mm: np.ndarray) -> np.ndarray:
         """The outputs ``y`` (n, n_out) of :meth:`predict` with the point of interest moved
         toward the SVRs' estimate ``svr_mm`` (n, 3; NaN for an axis without an SVR) by
-        ``poi_blend`` per axis, and the lid's centre moved with it (it is the same body, 5 mm
-        below). With the weights at 0, or no SVR for an axis, ``y`` is unchanged there."""
+        ``poi_blend`` per axis, and the lid's centre moved with it (the point of interest is on
+        the lid). With the weights at 0, or no SVR for an axis, ``y`` is unchanged there."""
         delta = self.poi_blend * (np.asarray(svr_mm, dtype=np.float64) - y[:, :3])
         delta = np.where(np.isfinite(delta), delta, 0.0)
         out = np.array(y, dtype=np.float64)
