@@ -118,13 +118,20 @@ def test_realtime_runs_on_the_wall_clock(model_path, tmp_path, procs, probe):
 
     from inflasense_common.contract import qos
     probe.subscribe('/estimate/position', PointStamped, qos('/estimate/position'))
+    probe.subscribe('/elongation/setpoint', PointStamped, qos('/elongation/setpoint'))
     t0 = time.time_ns()
     bag = tmp_path / 'rt'
     run = procs.cli('launch', 'sim', '--realtime', '--record', str(bag),
                     '-p', f'estimator_node.model_path:={model_path}')
     # the nodes start within seconds, or tens of seconds on a loaded machine: run until the
-    # estimates flow and the recorder has subscribed to them (it subscribes as publishers
-    # appear, after the probe), then 30 estimates more, then stop as a user would (Ctrl-C)
+    # recorder has subscribed (it subscribes as publishers appear, after the probe) to the
+    # setpoints, which make the bag a control recording, and two of them (republished at
+    # 2 Hz) have gone out since; and to the estimates, then 30 estimates more; then stop as a
+    # user would (Ctrl-C)
+    run.wait_for_output("[record] Subscribed to topic '/elongation/setpoint'", 120)
+    t_sub = time.monotonic()
+    wait_until(lambda: sum(t > t_sub for t, _ in probe.received['/elongation/setpoint']) >= 2
+               or run.popen.poll() is not None, 30, 'two setpoints after the recorder subscribed')
     run.wait_for_output("[record] Subscribed to topic '/estimate/position'", 120)
     wait_until(lambda: probe.count('/estimate/position') >= 1 or run.popen.poll() is not None,
                120, 'estimates from the launch on the wall clock')
@@ -134,6 +141,7 @@ def test_realtime_runs_on_the_wall_clock(model_path, tmp_path, procs, probe):
     assert run.stop(timeout=40) == 0, run.output[-4000:]
     assert 'every process stopped cleanly' in run.output, run.output[-3000:]
     msgs = messages(bag)
+    assert msgs.get('/elongation/setpoint'), sorted(msgs)    # a control recording
     est = stamps(msgs['/estimate/position'])
     assert len(est) >= 20           # the recorder may have matched the estimator after the probe
     assert all(t0 < t < time.time_ns() for t in est)     # capture times on the wall clock
