@@ -20,7 +20,6 @@ ROOT = Path(__file__).resolve().parents[1]
 FIXTURES = ROOT / 'tests' / 'fixtures' / 'rosbag2'
 
 
-
 def _test_domain() -> int:
     """This process's ROS_DOMAIN_ID: the run's base (``INFLASENSE_TEST_DOMAIN``, else drawn
     at random in 10-89) plus the pytest-xdist worker's number (gw0 0, gw1 1, ...).

@@ -89,7 +89,7 @@ class EstimatorNode(GraphNode):
         self.last_score = math.nan
         self.last_flagged = False
         if self.shape is not None:
-            self._n_layers = (self.shape.n_outputs - 3) // 6
+            self._n_layers = self.shape.n_layers
             # the first frame must not pay for scipy's import (a few hundred ms)
             rotvec_deg_to_quat(np.zeros((1, 3)))
             self._pose_pub = self.create_publisher(PoseWithCovarianceStamped, '/estimate/pose',

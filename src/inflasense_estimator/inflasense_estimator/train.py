@@ -436,21 +436,20 @@ def fit_shape(model: PositionModel, X: np.ndarray, Y: np.ndarray, *, progress: b
         runs.append((Yc, head.predict(Zc)[0], model.to_xyz(model.predict_standardized_mm(Zc)),
                      guard.score(Zc)))
     blend: dict[str, Any] = {}
+    held = []
     if runs:
         # the SVRs' weight in the point of interest, from the calibration runs: their errors
         # are another session's, as a test run's will be
-        yc = np.vstack([r[0] for r in runs])
-        yh = np.vstack([r[1] for r in runs])
-        ys = np.vstack([r[2] for r in runs])
+        yc, yh, ys = (np.vstack([r[k] for r in runs]) for k in range(3))
         head.poi_blend = fit_poi_blend(yh[:, :3] - yc[:, :3], ys - yc[:, :3])
         yb = head.blend_poi(yh, ys)
+        # the intervals of what is published: the blended point (and lid), pooled over the runs
+        held = [(yb - yc, np.concatenate([r[3] for r in runs]))]
 
         def rmse(y: np.ndarray) -> list[float]:
             return [float(v) for v in np.sqrt(np.nanmean((y - yc[:, :3]) ** 2, axis=0))]
         blend = {'weights': [float(v) for v in head.poi_blend], 'head_rmse_mm': rmse(yh[:, :3]),
                  'svr_rmse_mm': rmse(ys), 'blend_rmse_mm': rmse(yb[:, :3])}
-    # the intervals of what is published: the blended point (and lid) on the calibration runs
-    held = [(head.blend_poi(yh, ys) - Yc, sc) for Yc, yh, ys, sc in runs]
     intervals = calibrate(head, oof - Y, guard_oof, held)
     cv = shape_cv_summary(oof, Y)
     if blend:
