@@ -75,7 +75,6 @@ class EstimatorNode(GraphNode):
         super().__init__('estimator_node', **kwargs)
         self.cfg = declare_config(self, EstimatorConfig)
         self.model = PositionModel.load(self.cfg.model_path).subset(self.cfg.axes)
-        self._cols = {a: i for i, a in enumerate(self.model.axes)}
         self.rate = RateCounter()
         self.rejected = 0
         self.last_error = ''
@@ -137,18 +136,16 @@ class EstimatorNode(GraphNode):
             self._reject('non-finite feature values')
             return
         Z = self.model.standardize(vec)
-        r_mm = self.model.predict_standardized_mm(Z)[0]
+        xyz_mm = self.model.to_xyz(self.model.predict_standardized_mm(Z))   # NaN: no such axis
         out = PointStamped()
         out.header = msg.header
-        out.point.x, out.point.y, out.point.z = (
-            float(r_mm[self._cols[a]]) / 1000.0 if a in self._cols else math.nan
-            for a in 'xyz')
+        out.point.x, out.point.y, out.point.z = (float(v) / 1000.0 for v in xyz_mm[0])
         self._pub.publish(out)
         if self.shape is not None or self.guard is not None:
             score = None if self.guard is None else float(self.guard.score(Z)[0])
             if self.shape is not None:
                 y, sd = self.shape.predict(Z, score)
-                y = self.shape.blend_poi(y, self.model.to_xyz(r_mm))
+                y = self.shape.blend_poi(y, xyz_mm)
                 self._publish_shape(msg.header, y[0], sd[0])
             if score is not None:
                 self._publish_quality(msg.header, score)
