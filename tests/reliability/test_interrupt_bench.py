@@ -1,6 +1,7 @@
 """Stopping a benchmark that runs the live sim graph: Ctrl-C ends it with status 130, and even a
-SIGKILL of the bench leaves no node behind (its launcher dies with it: PR_SET_PDEATHSIG; before,
-the graph ran on, orphaned, to the end of its --duration)."""
+SIGKILL of the bench leaves no node behind (its launcher dies with it: PR_SET_PDEATHSIG; without
+it the graph would run on, orphaned, to the end of its --duration). The nodes are given the
+launcher's whole shutdown to stop in: under load they may take that long."""
 from __future__ import annotations
 
 import signal
@@ -11,6 +12,8 @@ import psutil
 import pytest
 from conftest import wait_until
 from helpers.reliability_model import sim_model
+
+from inflasense_bringup.launcher import Timeouts
 
 pytestmark = pytest.mark.graph
 
@@ -29,6 +32,21 @@ def _nodes(pid: int) -> list[psutil.Process]:
         except psutil.Error:
             continue
     return out
+
+
+#: the launcher's whole shutdown, when every step runs out (SIGINT, SIGTERM and SIGKILL waits
+#: of the nodes, then of the recorder, which is stopped last), and a margin for the machine's
+#: load: the nodes may stop late, never not at all
+STOP_BUDGET_S = (2 * (Timeouts.sigterm_s + Timeouts.sigkill_s) + Timeouts.sigint_s
+                 + Timeouts.sigint_last_s + 10.0)
+
+
+def _describe(p: psutil.Process) -> str:
+    try:
+        name = next((a.split(':=', 1)[1] for a in p.cmdline() if a.startswith('__node:=')), '?')
+        return f'{name} (pid {p.pid}, {p.status()})'
+    except psutil.Error:
+        return f'pid {p.pid}'
 
 
 def _alive(p: psutil.Process) -> bool:
@@ -51,6 +69,7 @@ def test_a_stopped_bench_leaves_no_node_running(procs, model_path, sig):
     except subprocess.TimeoutExpired:
         pytest.fail(f'bench did not stop within 45 s of {sig.name}:\n' + p.output[-1500:])
     assert status == (130 if sig == signal.SIGINT else -signal.SIGKILL), p.output[-1500:]
-    wait_until(lambda: not any(_alive(n) for n in nodes), 20,
-               f'every node the bench started to stop after its {sig.name}')
+    wait_until(lambda: not any(_alive(n) for n in nodes), STOP_BUDGET_S,
+               lambda: f'every node the bench started to stop after its {sig.name}; left: '
+               + ', '.join(_describe(n) for n in nodes if _alive(n)))
     assert 'Traceback' not in p.output
