@@ -1,7 +1,7 @@
 """Stopping a benchmark that runs the live sim graph: Ctrl-C ends it with status 130, and even a
 SIGKILL of the bench leaves no node behind (its launcher dies with it: PR_SET_PDEATHSIG; without
 it the graph would run on, orphaned, to the end of its --duration). The nodes are given the
-launcher's whole shutdown to stop in: under load they may take that long."""
+launcher's longest shutdown to stop in, and the failure names those left."""
 from __future__ import annotations
 
 import signal
@@ -34,9 +34,9 @@ def _nodes(pid: int) -> list[psutil.Process]:
     return out
 
 
-#: the launcher's whole shutdown, when every step runs out (SIGINT, SIGTERM and SIGKILL waits
-#: of the nodes, then of the recorder, which is stopped last), and a margin for the machine's
-#: load: the nodes may stop late, never not at all
+#: the launcher's longest shutdown, when every step runs out (the SIGINT, SIGTERM and SIGKILL
+#: waits of the nodes, then those of a recorder, stopped last; the bench's launch has none, so
+#: this is an upper bound), and a margin for the machine's load: late is allowed, never
 STOP_BUDGET_S = (2 * (Timeouts.sigterm_s + Timeouts.sigkill_s) + Timeouts.sigint_s
                  + Timeouts.sigint_last_s + 10.0)
 
