@@ -36,7 +36,7 @@ def _nodes(pid: int) -> list[psutil.Process]:
 
 #: the launcher's longest shutdown, when every step runs out (the SIGINT, SIGTERM and SIGKILL
 #: waits of the nodes, then those of a recorder, stopped last; the bench's launch has none, so
-#: this is an upper bound), and a margin for the machine's load: late is allowed, never
+#: this is an upper bound), and a margin for the load: late is allowed, left running is not
 STOP_BUDGET_S = (2 * (Timeouts.sigterm_s + Timeouts.sigkill_s) + Timeouts.sigint_s
                  + Timeouts.sigint_last_s + 10.0)
 
