@@ -23,14 +23,17 @@ def model_path(tmp_path_factory) -> Path:
     return sim_model(tmp_path_factory.mktemp('model'))
 
 
-def _nodes(pid: int) -> list[psutil.Process]:
-    out = []
+def _nodes(pid: int) -> dict[str, psutil.Process]:
+    """node name (its ``__node:=`` argument) -> process, of the descendants of ``pid``."""
+    out = {}
     for c in psutil.Process(pid).children(recursive=True):
         try:
-            if any(a.startswith('__node:=') for a in c.cmdline()):
-                out.append(c)
+            name = next((a.split(':=', 1)[1] for a in c.cmdline() if a.startswith('__node:=')),
+                        None)
         except psutil.Error:
             continue
+        if name is not None:
+            out[name] = c
     return out
 
 
@@ -41,19 +44,13 @@ STOP_BUDGET_S = (2 * (Timeouts.sigterm_s + Timeouts.sigkill_s) + Timeouts.sigint
                  + Timeouts.sigint_last_s + 10.0)
 
 
-def _describe(p: psutil.Process) -> str:
+def _state(p: psutil.Process) -> str | None:
+    """The process's state while it runs (None once it is gone or a zombie)."""
     try:
-        name = next((a.split(':=', 1)[1] for a in p.cmdline() if a.startswith('__node:=')), '?')
-        return f'{name} (pid {p.pid}, {p.status()})'
-    except psutil.Error:
-        return f'pid {p.pid}'
-
-
-def _alive(p: psutil.Process) -> bool:
-    try:
-        return p.status() != psutil.STATUS_ZOMBIE
+        st = p.status()
     except psutil.NoSuchProcess:
-        return False
+        return None
+    return None if st == psutil.STATUS_ZOMBIE else st
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGKILL], ids=['SIGINT', 'SIGKILL'])
@@ -69,7 +66,10 @@ def test_a_stopped_bench_leaves_no_node_running(procs, model_path, sig):
     except subprocess.TimeoutExpired:
         pytest.fail(f'bench did not stop within 45 s of {sig.name}:\n' + p.output[-1500:])
     assert status == (130 if sig == signal.SIGINT else -signal.SIGKILL), p.output[-1500:]
-    wait_until(lambda: not any(_alive(n) for n in nodes), STOP_BUDGET_S,
+
+    def left() -> dict[str, str]:
+        return {name: st for name, n in nodes.items() if (st := _state(n)) is not None}
+    wait_until(lambda: not left(), STOP_BUDGET_S,
                lambda: f'every node the bench started to stop after its {sig.name}; left: '
-               + ', '.join(_describe(n) for n in nodes if _alive(n)))
+               f'{left()}')
     assert 'Traceback' not in p.output
