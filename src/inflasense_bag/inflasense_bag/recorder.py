@@ -21,7 +21,6 @@ import os
 import queue
 import re
 import shutil
-import signal
 import threading
 import time
 from collections import deque
@@ -31,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from inflasense_common.errors import InflasenseError
+from inflasense_common.process import StopSignals
 
 from .bagio import (
     STORAGES,
@@ -139,18 +139,12 @@ DISK_RESERVE_BYTES = 256 * 1024
 
 
 def install_stop_signals(stop: threading.Event) -> Callable[[], None]:
-    """Make SIGINT and SIGTERM set ``stop`` (main thread only); returns a restorer."""
-    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    """Make SIGINT and SIGTERM set ``stop`` (main thread only); returns a restorer.
 
-    def handler(signum: int, frame: Any) -> None:
-        stop.set()
-    for s in old:
-        signal.signal(s, handler)
-
-    def restore() -> None:
-        for s, h in old.items():
-            signal.signal(s, h)
-    return restore
+    ``stop`` is set from a thread of its own (:class:`StopSignals`), not from a Python signal
+    handler: ``Event.set`` takes the event's lock, which the interrupted main thread may hold.
+    """
+    return StopSignals(lambda _signum: stop.set()).close
 
 
 def _normalize(topic: str) -> str:

@@ -29,7 +29,7 @@ from typing import IO, TextIO
 
 from inflasense_common.errors import InflasenseError
 from inflasense_common.node_main import TEARDOWN_TIMEOUT_STATUS, TeardownReport
-from inflasense_common.process import hold_stop_signals_preexec, pdeathsig_preexec
+from inflasense_common.process import StopSignals, hold_stop_signals_preexec, pdeathsig_preexec
 
 __all__ = ['LaunchError', 'LaunchResult', 'Launcher', 'Outcome', 'ProcessSpec', 'Timeouts',
            'CLEAN_STOP_CODES']
@@ -251,7 +251,8 @@ class Launcher:
     # -- control --------------------------------------------------------------------------
 
     def request_stop(self, reason: str = 'stop requested') -> None:
-        """Ask :meth:`run` to shut everything down (thread-safe; safe in a signal handler).
+        """Ask :meth:`run` to shut everything down (thread-safe; not from a signal handler: it
+        takes the stop event's lock, see :meth:`_install_signals`).
 
         A further request while the shutdown is under way skips the current wait, so that a
         second Ctrl-C escalates to the next signal as ros2 launch does.
@@ -278,7 +279,7 @@ class Launcher:
         Returns:
             Why the launch stopped and the outcome of every process.
         """
-        restore = self._install_signals() if handle_signals else {}
+        signals = self._install_signals() if handle_signals else None
         try:
             t0 = time.monotonic()
             for child in sorted(self._children, key=lambda c: not c.spec.stop_last):
@@ -298,22 +299,21 @@ class Launcher:
             self._log(f'shutting down ({self._stop_reason})')
         finally:
             self._shutdown()
-            for sig, handler in restore.items():
-                signal.signal(sig, handler)
+            if signals is not None:
+                signals.close()
         return LaunchResult(self._stop_reason, {c.spec.name: c.outcome() for c in self._children})
 
     # -- internals ------------------------------------------------------------------------
 
-    def _install_signals(self) -> dict[int, object]:
+    def _install_signals(self) -> StopSignals | None:
+        """SIGINT, SIGTERM and SIGHUP ask for the stop from a thread of their own (none outside
+        the main thread): ``request_stop`` takes the stop event's lock, which the main thread
+        may hold at the moment a signal interrupts it."""
         if threading.current_thread() is not threading.main_thread():
-            return {}
-        restore: dict[int, object] = {}
-
-        def on_signal(signum: int, _frame: object) -> None:
-            self.request_stop(f'received {signal.Signals(signum).name}')
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-            restore[sig] = signal.signal(sig, on_signal)
-        return restore
+            return None
+        return StopSignals(lambda signum: self.request_stop(
+            f'received {signal.Signals(signum).name}'),
+            (signal.SIGINT, signal.SIGTERM, signal.SIGHUP))
 
     def _preexec_for(self, spec: ProcessSpec) -> Callable[[], None] | None:
         if not spec.hold_signals:
