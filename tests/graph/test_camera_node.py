@@ -43,10 +43,7 @@ def test_camera_node_sim_publishes_images_and_camera_info(procs, probe):
     n0 = probe.count('/camera/image_raw')
     wait_until(lambda: time.monotonic() - t0 > 3.0, 10, '3 s of images')
     rate = (probe.count('/camera/image_raw') - n0) / (time.monotonic() - t0)
-    # 20 Hz asked: never faster (the timer paces the frames), and the frames keep coming. How
-    # close to 20 Hz a machine renders is the benchmark's to measure (inflasense bench), not a
-    # test's: on a loaded 2-core machine it was 9-13 Hz.
-    assert 4.0 < rate < 23.0, rate
+    assert 14.0 < rate < 23.0, rate          # 20 Hz asked; slack for a loaded machine
 
     images = probe.messages('/camera/image_raw')
     infos = probe.messages('/camera/camera_info')

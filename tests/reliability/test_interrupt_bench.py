@@ -1,7 +1,7 @@
 """Stopping a benchmark that runs the live sim graph: Ctrl-C ends it with status 130, and even a
 SIGKILL of the bench leaves no node behind (its launcher dies with it: PR_SET_PDEATHSIG; without
-it the graph would run on, orphaned, to the end of its --duration). The nodes are given the
-launcher's longest shutdown to stop in, and the failure names those left."""
+it the graph would run on, orphaned, to the end of its --duration). The failure names the nodes
+left."""
 from __future__ import annotations
 
 import signal
@@ -12,8 +12,6 @@ import psutil
 import pytest
 from conftest import wait_until
 from helpers.reliability_model import sim_model
-
-from inflasense_bringup.launcher import Timeouts
 
 pytestmark = pytest.mark.graph
 
@@ -35,13 +33,6 @@ def _nodes(pid: int) -> dict[str, psutil.Process]:
         if name is not None:
             out[name] = c
     return out
-
-
-#: the launcher's longest shutdown, when every step runs out (the SIGINT, SIGTERM and SIGKILL
-#: waits of the nodes, then those of a recorder, stopped last; the bench's launch has none, so
-#: this is an upper bound), and a margin for the load: late is allowed, left running is not
-STOP_BUDGET_S = (2 * (Timeouts.sigterm_s + Timeouts.sigkill_s) + Timeouts.sigint_s
-                 + Timeouts.sigint_last_s + 10.0)
 
 
 def _state(p: psutil.Process) -> str | None:
@@ -69,7 +60,7 @@ def test_a_stopped_bench_leaves_no_node_running(procs, model_path, sig):
 
     def left() -> dict[str, str]:
         return {name: st for name, n in nodes.items() if (st := _state(n)) is not None}
-    wait_until(lambda: not left(), STOP_BUDGET_S,
+    wait_until(lambda: not left(), 20,
                lambda: f'every node the bench started to stop after its {sig.name}; left: '
                f'{left()}')
     assert 'Traceback' not in p.output

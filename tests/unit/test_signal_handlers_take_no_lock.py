@@ -3,10 +3,10 @@
 Python runs a signal handler in the main thread, between two bytecodes. A handler that sets a
 ``threading.Event`` takes the event's lock, and ``Event.wait`` holds that same lock for a
 moment at every wake-up: a signal landing then leaves the handler waiting for a lock that its
-own thread holds, for ever (a launcher orphaned this way ran its graph on for an hour after
-its SIGTERM). Every stop-signal handler of the project acts in a thread of its own
-(``inflasense_common.process.StopSignals``); each case below holds the event's lock in the
-main thread while its signal lands, in a process of its own, and must still see the stop.
+own thread holds, for ever (a launcher stuck this way never stops its nodes). Every stop-signal
+handler of the project acts in a thread of its own (``inflasense_common.process.StopSignals``);
+each case below holds the event's lock in the main thread while its signal lands, in a process
+of its own, and must still see the stop.
 """
 from __future__ import annotations
 
