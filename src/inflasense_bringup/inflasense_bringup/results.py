@@ -499,8 +499,12 @@ def control_section(control: dict[str, Any]) -> list[str]:
             "`sim` profile's setpoint_sequence: the paper's step series), then "
             '`inflasense evaluate BAG`. A step counts as settled in its last 40 %. The launch '
             'runs in lockstep on sim time (60 s of sim time, every 50 Hz frame estimated and '
-            'answered), so these figures do not depend on the machine; its real-time factor is '
-            'in the speed table.', '',
+            'answered), so these figures depend on neither the speed nor the load of the '
+            'machine: on one machine a run repeats to the last digit, also with both cores busy. '
+            'Another CPU can round the last bits of its floating-point arithmetic otherwise (the '
+            'vector instructions OpenCV and numpy choose for it), and a closed loop carries such '
+            'a difference on, so there the figures can differ. The real-time factor is in the '
+            'speed table.', '',
             *_table(['figure', 'this run', 'target', 'met'], rows)]
 
 
