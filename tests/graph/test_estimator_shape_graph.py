@@ -1,7 +1,8 @@
 """estimator_node with the shape head and the guard, as a real process: /estimate/pose,
 /estimate/shape and /estimate/quality for every image, equal to the offline prediction (the
 point of interest and the lid's centre blended with the SVRs' point); an image unlike the
-training data is flagged."""
+training data is flagged, and so is one whose SVRs' and head's points part by more than the
+model's disagreement threshold."""
 from __future__ import annotations
 
 import numpy as np
@@ -37,6 +38,12 @@ def model_file(tmp_path_factory):
     model, _ = fit_shape(base, X, _shape_targets(pos), progress=False, landmarks=200)
     # weights of the SVRs in the point of interest (calibration runs would set them)
     model.shape.poi_blend = np.array([0.5, 0.25, 1.0])
+    # the disagreement check (calibration runs would set it): its threshold at the training
+    # images' median, so that it flags some ordinary images and passes others
+    Z = model.standardize(X)
+    svr, head = model.to_xyz(model.predict_standardized_mm(Z)), model.shape.predict(Z)[0]
+    model.guard.disagree_scale = np.std(svr - head[:, :3], axis=0)
+    model.guard.disagree_threshold = float(np.median(model.guard.disagreement(svr, head)))
     return model.save(tmp_path_factory.mktemp('model') / 'm.npz')
 
 
@@ -73,12 +80,29 @@ def test_pose_shape_and_quality_of_every_image(procs, probe, model_file):
     # an image unlike any of training: the pattern inverted (a failed light would darken it)
     imgs.append(255 - imgs[0])
     stamps = [2_000_000_000 + k * 10_000_000 for k in range(len(imgs))]
+    model = PositionModel.load(model_file)
+
+    def offline(img):
+        """(features' standardized row, guard score, head's outputs and sd, SVRs' point,
+        disagreement) as the node computes them."""
+        vec = extract_features(img, 3).astype(np.float32).astype(np.float64)
+        Z = model.standardize(vec)
+        score = model.guard.score(Z)
+        y, sd = model.shape.predict(Z, score)
+        svr = model.to_xyz(model.predict_standardized_mm(Z))
+        return Z, score, y, sd, svr, float(model.guard.disagreement(svr, y)[0])
+    # the warm-up image (sent until the node answers, so counted an unknown number of times in
+    # the diagnostics) is one the guard passes
+    def passes(img) -> bool:
+        _, score, _, _, _, dis = offline(img)
+        return not model.guard.flags(score, dis)[0]
+    warm = next(img for img in imgs if passes(img))
 
     def answered():
         if probe.count('/estimate/quality'):
             return True
         if pub.get_subscription_count():
-            pub.publish(_image(imgs[0], 1_000_000_000))
+            pub.publish(_image(warm, 1_000_000_000))
         return False
     wait_until(answered, 60, 'the quality of the warm-up image', poll=0.3)
 
@@ -89,14 +113,11 @@ def test_pose_shape_and_quality_of_every_image(procs, probe, model_file):
         wait_until(lambda t=stamps[k]: all(t in got(tp) for tp in (
             '/estimate/pose', '/estimate/shape', '/estimate/quality')), 20,
             f'pose, shape and quality of image {k}')
-    model = PositionModel.load(model_file)
+    kinds = []
     for k, t in enumerate(stamps):
-        vec = extract_features(imgs[k], 3).astype(np.float32).astype(np.float64)
-        Z = model.standardize(vec)
-        score = model.guard.score(Z)
-        y, sd = model.shape.predict(Z, score)
+        Z, score, y, sd, svr, dis = offline(imgs[k])
         head_poi = y[0, :3].copy()
-        y = model.shape.blend_poi(y, model.to_xyz(model.predict_standardized_mm(Z)))
+        y = model.shape.blend_poi(y, svr)
         y, sd = y[0], sd[0]
         assert not np.allclose(y[:3], head_poi, atol=1e-6)    # the blend moved it
         pose = got('/estimate/pose')[t]
@@ -120,12 +141,22 @@ def test_pose_shape_and_quality_of_every_image(procs, probe, model_file):
         vals = {kv.key: kv.value for kv in q.values}
         assert float(vals['score']) == pytest.approx(float(score[0]), rel=1e-5)
         assert float(vals['threshold']) == pytest.approx(model.guard.threshold, rel=1e-5)
-        flagged = k == len(imgs) - 1
+        assert float(vals['disagreement']) == pytest.approx(dis, rel=1e-4, abs=1e-6)
+        assert float(vals['disagreement_threshold']) == pytest.approx(
+            model.guard.disagree_threshold, rel=1e-5)
+        far = k == len(imgs) - 1
+        assert (float(score[0]) > model.guard.threshold) == far, (k, vals)
+        apart = dis > model.guard.disagree_threshold
+        kinds.append((far, apart))
+        flagged = far or apart
         assert vals['flagged'] == ('true' if flagged else 'false'), (k, vals)
         assert q.level == (DiagnosticStatus.WARN if flagged else DiagnosticStatus.OK)
-        if flagged:
+        if far:
             # the interval widens with the distance from the training data
             assert np.all(sd[:3] > model.shape.q90[:3] / Z90 * 2)
+
+    # among the ordinary images, the disagreement alone flagged some and passed others
+    assert {apart for far, apart in kinds[:-1]} == {True, False}, kinds
 
     def diag_flagged():
         for msg in reversed(probe.messages('/diagnostics')):
@@ -133,4 +164,6 @@ def test_pose_shape_and_quality_of_every_image(procs, probe, model_file):
                 if 'estimator_node' in st.name:
                     return {kv.key: kv.value for kv in st.values}.get('flagged')
         return None
-    wait_until(lambda: diag_flagged() == '1', 10, 'the diagnostics to count 1 flagged image')
+    n_flagged = str(sum(far or apart for far, apart in kinds))
+    wait_until(lambda: diag_flagged() == n_flagged, 10,
+               f'the diagnostics to count {n_flagged} flagged images')

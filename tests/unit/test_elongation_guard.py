@@ -27,7 +27,7 @@ MS = 1_000_000
 ZK = (0.01, 0.05, 0.09)
 PK = (40.0, 200.0, 320.0)
 GOOD = Quality(False, '0.8', '3.0')
-BAD = Quality(True, '7.5', '3.0')
+BAD = Quality(True, '7.5', '3.0', 'score 7.5 > 3.0')
 STD_OK = 0.001 ** 2          # 1 mm
 STD_BAD = 0.006 ** 2         # 6 mm
 
@@ -273,8 +273,19 @@ def test_node_reads_the_quality_status_and_validates_its_parameters():
             level=bytes([level]), name=name, values=[
                 KeyValue(key='score', value='4.2'), KeyValue(key='threshold', value='3.0'),
                 KeyValue(key='flagged', value=flagged)])])
-    assert quality_of(array(1)) == Quality(True, '4.2', '3.0')
-    assert quality_of(array(0)) == Quality(False, '4.2', '3.0')
+    assert quality_of(array(1)) == Quality(True, '4.2', '3.0', 'score 4.2 > 3.0')
+    assert quality_of(array(0)) == Quality(False, '4.2', '3.0', 'score 4.2 > 3.0')
+    # flagged by the disagreement check, the score within its threshold: the reason says which
+    apart = array(1)
+    apart.status[0].values = [
+        KeyValue(key='score', value='2.5'), KeyValue(key='threshold', value='3.0'),
+        KeyValue(key='flagged', value='true'), KeyValue(key='disagreement', value='9.1'),
+        KeyValue(key='disagreement_threshold', value='7.6')]
+    q = quality_of(apart)
+    assert q == Quality(True, '2.5', '3.0', 'SVRs and shape head apart 9.1 > 7.6')
+    ok, why = judge(Frame(0, 0.05, q, STD_OK), 0.003)
+    assert not ok
+    assert why == 'image flagged out of distribution (SVRs and shape head apart 9.1 > 7.6)'
     assert quality_of(array(1, '/rig/estimator_node: image quality')).flagged
     assert quality_of(array(1, 'camera_node')) is None
     assert quality_of(DiagnosticArray()) is None

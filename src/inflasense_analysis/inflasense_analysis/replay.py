@@ -78,7 +78,7 @@ def quality_row(msg: Any) -> tuple[float, float, float]:
     got = read_quality(msg)
     if got is None:
         return (math.nan, math.nan, math.nan)
-    flagged, score, threshold = got
+    flagged, score, threshold, _why = got
 
     def num(text: str) -> float:
         try:

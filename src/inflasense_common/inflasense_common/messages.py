@@ -49,29 +49,50 @@ def pose_array(header: Any | None,
 QUALITY_STATUS = 'estimator_node: image quality'
 
 
-def quality_array(header: Any, score: float, threshold: float, flagged: bool) -> Any:
+def quality_array(header: Any, score: float, threshold: float, flagged: bool,
+                  disagreement: tuple[float, float] | None = None) -> Any:
     """/estimate/quality of one image: a DiagnosticArray with ``header`` (the image's) and one
-    status, OK or WARN when ``flagged``, with the values ``score``, ``threshold``, ``flagged``."""
+    status, OK or WARN when ``flagged``, with the values ``score``, ``threshold``, ``flagged``
+    and, given ``disagreement`` = (value, threshold), ``disagreement`` and
+    ``disagreement_threshold``."""
     st = DiagnosticStatus(level=DiagnosticStatus.WARN if flagged else DiagnosticStatus.OK,
                           name=QUALITY_STATUS,
                           message='out of distribution' if flagged else 'in distribution')
     st.values = [KeyValue(key='score', value=f'{score:.6g}'),
                  KeyValue(key='threshold', value=f'{threshold:.6g}'),
                  KeyValue(key='flagged', value='true' if flagged else 'false')]
+    if disagreement is not None:
+        st.values += [KeyValue(key='disagreement', value=f'{disagreement[0]:.6g}'),
+                      KeyValue(key='disagreement_threshold', value=f'{disagreement[1]:.6g}')]
     out = DiagnosticArray()
     out.header = header
     out.status = [st]
     return out
 
 
-def read_quality(msg: Any) -> tuple[bool, str, str] | None:
-    """(flagged, score text, threshold text) of a /estimate/quality DiagnosticArray ('' for a
-    value it lacks; flagged when WARN or worse or ``flagged: true``), None without the status."""
+def _above(values: dict[str, str], key: str, limit_key: str) -> bool:
+    try:
+        return float(values[key]) > float(values[limit_key])
+    except (KeyError, ValueError):
+        return False
+
+
+def read_quality(msg: Any) -> tuple[bool, str, str, str] | None:
+    """(flagged, score text, threshold text, why) of a /estimate/quality DiagnosticArray ('' for
+    a value it lacks; flagged when WARN or worse or ``flagged: true``; ``why`` names the
+    figures above their thresholds, e.g. ``score 30.1 > 21.3``, '' when none is), None
+    without the status."""
     for st in msg.status:
         if st.name == QUALITY_STATUS or st.name.endswith('/' + QUALITY_STATUS):
             values = {kv.key: kv.value for kv in st.values}
             level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
             flagged = (level >= DiagnosticStatus.WARN[0]
                        or values.get('flagged', '').lower() == 'true')
-            return flagged, values.get('score', ''), values.get('threshold', '')
+            why = []
+            if _above(values, 'score', 'threshold'):
+                why.append(f'score {values["score"]} > {values["threshold"]}')
+            if _above(values, 'disagreement', 'disagreement_threshold'):
+                why.append(f'SVRs and shape head apart {values["disagreement"]} > '
+                           f'{values["disagreement_threshold"]}')
+            return flagged, values.get('score', ''), values.get('threshold', ''), ', '.join(why)
     return None

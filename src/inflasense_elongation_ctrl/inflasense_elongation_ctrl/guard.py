@@ -86,11 +86,13 @@ class GuardParams:
 @dataclass(frozen=True)
 class Quality:
     """The image quality of one frame: flagged out of distribution, and its figures (text, as
-    the estimator published them; '' when absent)."""
+    the estimator published them; '' when absent); ``why``: the figures above their
+    thresholds ('' when none is)."""
 
     flagged: bool
     score: str = ''
     threshold: str = ''
+    why: str = ''
 
 
 @dataclass(frozen=True)
@@ -123,7 +125,7 @@ def judge(frame: Frame, max_z_std_m: float) -> tuple[bool, str]:
         return False, f'no {" and ".join(frame.missing)} for this image'
     q = frame.quality
     if q is not None and q.flagged:
-        figures = f' (score {q.score} > {q.threshold})' if q.score and q.threshold else ''
+        figures = f' ({q.why})' if q.why else ''
         return False, f'image flagged out of distribution{figures}'
     var = frame.z_var_m2
     if var is not None:

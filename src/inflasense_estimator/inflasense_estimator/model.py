@@ -12,9 +12,10 @@ learned arrays, so a model file is data only:
   per-axis intercept, gamma, eps and C, and what the model was trained on.
 - Format version 2 adds, optionally, the shape head (``shape_*`` arrays, ``meta.shape``) and the
   guard (``guard_reference``, ``meta.guard``); version 3 the weights of the SVRs in the shape
-  head's point of interest (``shape_poi_blend``). Version 1 files (the SVRs only) and version 2
-  files (the weights 0: the head's own point) are still read; a file of a newer version is
-  refused.
+  head's point of interest (``shape_poi_blend``); version 4 the guard's disagreement check
+  (``meta.guard.disagree_scale``, ``disagree_threshold``). Version 1 files (the SVRs only),
+  version 2 files (the weights 0: the head's own point) and version 3 files (no disagreement
+  check) are still read; a file of a newer version is refused.
 
 Loading checks every field (shapes, finite values, versions, S) and raises :class:`ModelError`
 with a one-line message naming the file.
@@ -37,9 +38,9 @@ from inflasense_features.features import FEATURE_VERSION, n_features
 from .shape import Guard, ShapeHead, guard_from_arrays, head_from_arrays
 
 MODEL_FORMAT = 'inflasense-svr'
-MODEL_FORMAT_VERSION = 3
+MODEL_FORMAT_VERSION = 4
 #: versions this build reads
-READABLE_VERSIONS = (1, 2, 3)
+READABLE_VERSIONS = (1, 2, 3, 4)
 AXES = ('x', 'y', 'z')
 
 
@@ -317,7 +318,7 @@ def _from_arrays(path: Path, arrays: dict[str, np.ndarray], S: int | None) -> Po
     if version >= 2 and meta.get('guard') is not None:
         if not isinstance(meta['guard'], dict):
             raise fail('bad guard metadata')
-        guard = guard_from_arrays(arrays, meta['guard'], nf, fail)
+        guard = guard_from_arrays(arrays, meta['guard'], nf, fail, with_disagreement=version >= 4)
     extra = {k: v for k, v in meta.items() if k not in ('axes', 'shape', 'guard')}
     return PositionModel(ms, mean, std, axes, extra, shape, guard)
 

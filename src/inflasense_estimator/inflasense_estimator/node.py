@@ -13,7 +13,9 @@ feature vector also gives, with the same header:
   lid last (the order of /mocap/shape).
 - /estimate/quality (diagnostic_msgs/DiagnosticArray): one status 'estimator_node: image
   quality', OK while the image is like the training data, WARN when the guard flags it (its
-  score above the threshold); values ``score``, ``threshold``, ``flagged``.
+  score above the threshold, or the SVRs' point and the shape head's further apart than the
+  model's disagreement threshold); values ``score``, ``threshold``, ``flagged`` and, with a
+  model of format version 4 or later, ``disagreement`` and ``disagreement_threshold``.
 """
 from __future__ import annotations
 
@@ -86,6 +88,7 @@ class EstimatorNode(GraphNode):
                           if self.guard is not None else math.nan)
         self.flagged = 0
         self.last_score = math.nan
+        self.last_disagreement = math.nan
         self.last_flagged = False
         if self.shape is not None:
             self._n_layers = self.shape.n_layers
@@ -143,12 +146,15 @@ class EstimatorNode(GraphNode):
         self._pub.publish(out)
         if self.shape is not None or self.guard is not None:
             score = None if self.guard is None else float(self.guard.score(Z)[0])
+            disagreement = 0.0
             if self.shape is not None:
                 y, sd = self.shape.predict(Z, score)
+                if self.guard is not None:
+                    disagreement = float(self.guard.disagreement(xyz_mm, y)[0])
                 y = self.shape.blend_poi(y, xyz_mm)
                 self._publish_shape(msg.header, y[0], sd[0])
             if score is not None:
-                self._publish_quality(msg.header, score)
+                self._publish_quality(msg.header, score, disagreement)
         self.rate.tick()
 
     def _publish_shape(self, header: Any, y: np.ndarray, sd: np.ndarray) -> None:
@@ -169,12 +175,15 @@ class EstimatorNode(GraphNode):
         pose.pose.covariance = cov.tolist()
         self._pose_pub.publish(pose)
 
-    def _publish_quality(self, header: Any, score: float) -> None:
-        flagged = not score <= self.threshold     # NaN is flagged too
+    def _publish_quality(self, header: Any, score: float, disagreement: float) -> None:
+        g = self.guard
+        flagged = bool(g.flags(score, disagreement, self.threshold))    # NaN is flagged too
         self.last_score = score
+        self.last_disagreement = disagreement
         self.last_flagged = flagged
         self.flagged += flagged
-        out = quality_array(header, score, self.threshold, flagged)
+        check = None if g.disagree_scale is None else (disagreement, g.disagree_threshold)
+        out = quality_array(header, score, self.threshold, flagged, check)
         self._quality_pub.publish(out)
 
     def _status(self) -> tuple[int, str, dict[str, Any]]:
@@ -182,6 +191,9 @@ class EstimatorNode(GraphNode):
         if self.guard is not None:
             extra = {'guard_threshold': f'{self.threshold:.4g}',
                      'quality_score': f'{self.last_score:.4g}', 'flagged': self.flagged}
+            if self.guard.disagree_scale is not None:
+                extra['disagreement'] = f'{self.last_disagreement:.4g}'
+                extra['disagreement_threshold'] = f'{self.guard.disagree_threshold:.4g}'
         level, text, values = stream_status(self.rate, self.rejected, self.last_error,
                                             model=self.cfg.model_path, axes=self.cfg.axes,
                                             shape=self.shape is not None, **extra)

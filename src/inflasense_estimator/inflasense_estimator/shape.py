@@ -356,6 +356,12 @@ class Guard:
 
     ``center`` and ``whiten`` map standardized rows into the whitened space of the training
     data (``(Z - center) @ whiten``), where ``reference`` lives.
+
+    Its second check: the SVRs and the shape head are two regressions of the same features,
+    and beyond the data they were fitted on they part. :meth:`disagreement` measures how far
+    their points are apart, each axis in units of its spread on the calibration runs
+    (``disagree_scale``); above ``disagree_threshold`` the image is flagged too. Without a
+    scale (a model trained without calibration runs) the check is off.
     """
 
     reference: np.ndarray   # (n_ref, n_features) whitened training rows
@@ -363,6 +369,8 @@ class Guard:
     threshold: float
     center: np.ndarray      # (n_features,)
     whiten: np.ndarray      # (n_features, n_features)
+    disagree_scale: np.ndarray | None = None    # (3,) mm: spread of SVRs - head per axis
+    disagree_threshold: float = math.inf
 
     def __post_init__(self) -> None:
         self.reference_sq = np.einsum('ij,ij->i', self.reference, self.reference)
@@ -380,13 +388,34 @@ class Guard:
         near = np.partition(d2, k - 1, axis=1)[:, :k]
         return np.sqrt(near).mean(axis=1)
 
+    def disagreement(self, svr_mm: np.ndarray, head_mm: np.ndarray) -> np.ndarray:
+        """(n,) distance between the SVRs' points ``svr_mm`` (n, 3; NaN for an axis without an
+        SVR) and the head's (the first 3 columns of ``head_mm``), each axis over its
+        ``disagree_scale``; axes without an SVR do not count. Zeros without a scale."""
+        svr = np.atleast_2d(np.asarray(svr_mm, dtype=np.float64))
+        if self.disagree_scale is None:
+            return np.zeros(svr.shape[0])
+        d = (svr - np.atleast_2d(head_mm)[:, :3]) / self.disagree_scale
+        return np.sqrt(np.nansum(d * d, axis=1))
+
+    def flags(self, score: np.ndarray | float, disagreement: np.ndarray | float,
+              threshold: float | None = None) -> np.ndarray:
+        """Flagged: the score above ``threshold`` (default the learned one; NaN is flagged) or
+        the disagreement above ``disagree_threshold``."""
+        thr = self.threshold if threshold is None else threshold
+        return ~(np.asarray(score) <= thr) | (np.asarray(disagreement) > self.disagree_threshold)
+
     def arrays(self) -> dict[str, np.ndarray]:
         return {'guard_reference': self.reference, 'guard_center': self.center,
                 'guard_whiten': self.whiten}
 
     def meta(self) -> dict[str, Any]:
-        return {'k': self.k, 'threshold': self.threshold,
-                'reference': int(self.reference.shape[0])}
+        out: dict[str, Any] = {'k': self.k, 'threshold': self.threshold,
+                               'reference': int(self.reference.shape[0])}
+        if self.disagree_scale is not None:
+            out['disagree_scale'] = [float(v) for v in self.disagree_scale]
+            out['disagree_threshold'] = float(self.disagree_threshold)
+        return out
 
 
 def whitening(Z: np.ndarray, floor: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
@@ -403,6 +432,28 @@ GUARD_QUANTILE = 0.999
 #: ... times this margin (another session of the rig is a little further from the training
 #: data than a held-out stretch of the same session)
 GUARD_MARGIN = 1.25
+
+
+#: the disagreement's threshold: this quantile of the calibration runs' disagreements ...
+DISAGREE_QUANTILE = 0.99
+#: ... times this margin (the calibration runs are a few hundred frames of other sessions; on
+#: the simulator's three reproduced seeds this margin kept the test runs' false alarms of the
+#: check below 1 %)
+DISAGREE_MARGIN = 1.5
+
+
+def fit_disagreement(svr_mm: np.ndarray, head_mm: np.ndarray, *,
+                     quantile: float = DISAGREE_QUANTILE,
+                     margin: float = DISAGREE_MARGIN) -> tuple[np.ndarray, float]:
+    """(scale (3,), threshold) of the guard's disagreement check, from the SVRs' points and
+    the head's on held-out runs (NaN columns: axes without an SVR, scale 1 there)."""
+    d = np.atleast_2d(svr_mm) - np.atleast_2d(head_mm)[:, :3]
+    with np.errstate(invalid='ignore'):
+        scale = np.nanstd(d, axis=0) if np.isfinite(d).any() else np.ones(3)
+    scale = np.where(np.isfinite(scale) & (scale > 1e-6), scale, 1.0)
+    g = Guard(np.zeros((1, 1)), 1, math.inf, np.zeros(1), np.eye(1), scale)
+    dist = g.disagreement(svr_mm, head_mm)
+    return scale, max(float(np.quantile(dist, quantile) * margin), 1e-9)
 
 
 def fit_guard(Z: np.ndarray, *, k: int = 5, reference: int = 3000, folds: int = 5,
@@ -427,7 +478,8 @@ def fit_guard(Z: np.ndarray, *, k: int = 5, reference: int = 3000, folds: int = 
 
 
 def guard_from_arrays(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any],
-                      n_features: int, fail: Callable[[str], Exception]) -> Guard:
+                      n_features: int, fail: Callable[[str], Exception],
+                      with_disagreement: bool = True) -> Guard:
     ref = arrays.get('guard_reference')
     if ref is None or ref.ndim != 2 or ref.shape[1] != n_features or ref.shape[0] == 0:
         raise fail('guard: array guard_reference missing or of the wrong shape')
@@ -444,4 +496,14 @@ def guard_from_arrays(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any],
         raise fail('guard: k and threshold expected') from None
     if not np.isfinite(ref).all() or k < 1 or not (thr > 0 and math.isfinite(thr)):
         raise fail(f'guard: bad values (k {k}, threshold {thr})')
-    return Guard(ref, k, thr, center, whiten)
+    scale, dthr = None, math.inf
+    if with_disagreement and 'disagree_scale' in meta:
+        try:
+            scale = np.asarray(meta['disagree_scale'], dtype=np.float64)
+            dthr = float(meta['disagree_threshold'])
+        except (KeyError, TypeError, ValueError):
+            raise fail('guard: disagree_scale and disagree_threshold expected') from None
+        if scale.shape != (3,) or not (np.isfinite(scale).all() and (scale > 0).all()) \
+                or not (dthr > 0 and math.isfinite(dthr)):
+            raise fail(f'guard: bad disagreement check (scale {scale.tolist()}, threshold {dthr})')
+    return Guard(ref, k, thr, center, whiten, scale, dthr)

@@ -30,6 +30,7 @@ from .shape import (
     N_LAYERS,
     OUTPUTS,
     calibrate,
+    fit_disagreement,
     fit_guard,
     fit_poi_blend,
     fit_shape_head,
@@ -234,6 +235,11 @@ class TrainReport:
                                                               cv['layer_rmse_mm'])
                          + f' mm, lid tilt {cv["lid_tilt_rmse_deg"]:.2f} deg; guard threshold '
                          f'{cv["guard_threshold"]:.3g}')
+            if 'guard_disagree_threshold' in cv:
+                lines.append('guard disagreement check (SVRs vs shape head, calibration runs): '
+                             'spread ' + ' / '.join(f'{v:.2f}' for v in
+                                                    cv['guard_disagree_scale_mm'])
+                             + f' mm, threshold {cv["guard_disagree_threshold"]:.3g}')
             if 'poi_blend' in cv:
                 b = cv['poi_blend']
 
@@ -442,6 +448,9 @@ def fit_shape(model: PositionModel, X: np.ndarray, Y: np.ndarray, *, progress: b
         # are another session's, as a test run's will be
         yc, yh, ys = (np.vstack([r[k] for r in runs]) for k in range(3))
         head.poi_blend = fit_poi_blend(yh[:, :3] - yc[:, :3], ys - yc[:, :3])
+        # the guard's second check: how far the SVRs' point and the head's part on other
+        # sessions' runs
+        guard.disagree_scale, guard.disagree_threshold = fit_disagreement(ys, yh)
         yb = head.blend_poi(yh, ys)
         # the intervals of what is published: the blended point (and lid), pooled over the runs
         held = [(yb - yc, np.concatenate([r[3] for r in runs]))]
@@ -454,6 +463,9 @@ def fit_shape(model: PositionModel, X: np.ndarray, Y: np.ndarray, *, progress: b
     cv = shape_cv_summary(oof, Y)
     if blend:
         cv['poi_blend'] = blend
+    if guard.disagree_scale is not None:
+        cv['guard_disagree_threshold'] = guard.disagree_threshold
+        cv['guard_disagree_scale_mm'] = [float(v) for v in guard.disagree_scale]
     cv.update({'guard_threshold': guard.threshold,
                'guard_oof_median': float(np.median(guard_oof)),
                'interval_q90': [float(v) for v in head.q90], 'intervals': intervals})

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -278,8 +279,79 @@ def test_a_version_2_file_gives_the_heads_own_point(trained, tmp_path):
     assert old.shape.poi_blend.tolist() == [0.0, 0.0, 0.0]
 
 
+def test_a_version_3_file_has_no_disagreement_check(trained, tmp_path):
+    _, _, model, _ = trained
+    model.guard.disagree_scale = np.array([1.0, 2.0, 3.0])
+    model.guard.disagree_threshold = 4.0
+    try:
+        path = model.save(tmp_path / 'm.npz')
+    finally:      # the fixture is the module's
+        model.guard.disagree_scale, model.guard.disagree_threshold = None, math.inf
+    back = PositionModel.load(path)
+    assert back.guard.disagree_scale.tolist() == [1.0, 2.0, 3.0]
+    assert back.guard.disagree_threshold == 4.0
+
+    def to_v3(arrays, meta):
+        meta['format_version'] = 3
+    old = PositionModel.load(_rewrite(path, tmp_path / 'v3.npz', to_v3))
+    assert old.guard.disagree_scale is None and old.guard.disagree_threshold == math.inf
+    assert old.guard.disagreement(np.ones((2, 3)), np.zeros((2, 9))).tolist() == [0.0, 0.0]
+
+
+def test_the_disagreement_check_measures_each_axis_in_its_spread_and_flags_beyond_it():
+    from inflasense_estimator.shape import Guard, fit_disagreement
+    rng = np.random.default_rng(3)
+    head = rng.normal(0, 10, (4000, 9))
+    spread = np.array([2.0, 1.0, 0.5])
+    svr = head[:, :3] + rng.normal(0, 1, (4000, 3)) * spread
+    scale, thr = fit_disagreement(svr, head, quantile=0.99, margin=1.5)
+    assert np.allclose(scale, spread, rtol=0.05)
+    g = Guard(np.zeros((1, 3)), 1, 10.0, np.zeros(3), np.eye(3), scale, thr)
+    d = g.disagreement(svr, head)
+    assert np.mean(d > thr / 1.5) == pytest.approx(0.01, abs=0.003)   # the quantile
+    assert np.mean(g.flags(np.zeros(4000), d)) < 0.002                  # its margin
+    # 3 spreads apart along x alone, or along z alone, count the same
+    one = np.zeros((1, 9))
+    assert g.disagreement([[6.0, 0.0, 0.0]], one)[0] == pytest.approx(3.0, rel=0.05)
+    assert g.disagreement([[0.0, 0.0, 1.5]], one)[0] == pytest.approx(3.0, rel=0.05)
+    # an axis without an SVR (NaN) does not count
+    assert g.disagreement([[np.nan, 0.0, 1.5]], one)[0] == pytest.approx(3.0, rel=0.05)
+    far = [[thr * 2.0 * 1.1, 0.0, 0.0]]
+    assert g.flags(0.0, g.disagreement(far, one)).tolist() == [True]
+    assert bool(g.flags(np.nan, 0.0))                                     # NaN score
+    assert not bool(g.flags(9.9, 0.0)) and bool(g.flags(10.1, 0.0))
+    assert bool(g.flags(10.1, 0.0, threshold=11.0)) is False             # the override
+
+
+def test_calibration_runs_set_the_disagreement_check():
+    X, Y = _stack(1500, 0)
+    base = fit_model(X, Y[:, :3], 2)
+    Xc, Yc = _stack(600, 7)
+    model, cv = fit_shape(base, X, Y, progress=False, landmarks=400, calibration=[(Xc, Yc)])
+    g = model.guard
+    Zc = model.standardize(Xc)
+    svr, head = model.to_xyz(model.predict_standardized_mm(Zc)), model.shape.predict(Zc)[0]
+    assert np.allclose(g.disagree_scale, np.std(svr - head[:, :3], axis=0))
+    d = g.disagreement(svr, head)
+    assert g.disagree_threshold == pytest.approx(1.5 * np.quantile(d, 0.99))
+    assert cv['guard_disagree_threshold'] == g.disagree_threshold
+    # without calibration runs the check is off
+    model2, cv2 = fit_shape(base, X, Y, progress=False, landmarks=400)
+    assert model2.guard.disagree_scale is None and 'guard_disagree_threshold' not in cv2
+
+
 @pytest.mark.parametrize('change, words', [
-    (lambda a, m: m.update(format_version=4), 'format version 4, this build reads 1, 2 and 3'),
+    (lambda a, m: m.update(format_version=5),
+     'format version 5, this build reads 1, 2, 3 and 4'),
+    (lambda a, m: m['guard'].update(disagree_scale=[1.0, 2.0], disagree_threshold=3.0),
+     'guard: bad disagreement check'),
+    (lambda a, m: m['guard'].update(disagree_scale=[1.0, -2.0, 1.0], disagree_threshold=3.0),
+     'guard: bad disagreement check'),
+    (lambda a, m: m['guard'].update(disagree_scale=[1.0, 2.0, 1.0],
+                                    disagree_threshold=float('nan')),
+     'guard: bad disagreement check'),
+    (lambda a, m: m['guard'].update(disagree_scale=[1.0, 2.0, 1.0]),
+     'guard: disagree_scale and disagree_threshold expected'),
     (lambda a, m: a.pop('shape_poi_blend'), "'shape_poi_blend' missing"),
     (lambda a, m: a.__setitem__('shape_poi_blend', np.array([0.5, 1.5, 0.0])),
      r'weights \[0.5, 1.5, 0.0\] must lie in \[0, 1\]'),
@@ -292,7 +364,7 @@ def test_a_version_2_file_gives_the_heads_own_point(trained, tmp_path):
     (lambda a, m: a.pop('guard_whiten'), 'guard_whiten'),
     (lambda a, m: m['shape'].update(outputs='x'), 'outputs'),
 ])
-def test_damaged_version_3_files_are_refused(trained, tmp_path, change, words):
+def test_damaged_model_files_are_refused(trained, tmp_path, change, words):
     _, _, model, _ = trained
     path = model.save(tmp_path / 'm.npz')
     bad = _rewrite(path, tmp_path / 'bad.npz', change)
