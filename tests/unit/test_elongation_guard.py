@@ -274,7 +274,11 @@ def test_node_reads_the_quality_status_and_validates_its_parameters():
                 KeyValue(key='score', value='4.2'), KeyValue(key='threshold', value='3.0'),
                 KeyValue(key='flagged', value=flagged)])])
     assert quality_of(array(1)) == Quality(True, '4.2', '3.0', 'score 4.2 > 3.0')
-    assert quality_of(array(0)) == Quality(False, '4.2', '3.0', 'score 4.2 > 3.0')
+    assert quality_of(array(0)) == Quality(False, '4.2', '3.0', '')
+    # a flagged NaN score is above no threshold: the reason still shows the figures
+    nan = array(1)
+    nan.status[0].values[0] = KeyValue(key='score', value='nan')
+    assert quality_of(nan) == Quality(True, 'nan', '3.0', 'score nan, threshold 3.0')
     # flagged by the disagreement check, the score within its threshold: the reason says which
     apart = array(1)
     apart.status[0].values = [

@@ -79,20 +79,29 @@ def _above(values: dict[str, str], key: str, limit_key: str) -> bool:
 
 def read_quality(msg: Any) -> tuple[bool, str, str, str] | None:
     """(flagged, score text, threshold text, why) of a /estimate/quality DiagnosticArray ('' for
-    a value it lacks; flagged when WARN or worse or ``flagged: true``; ``why`` names the
-    figures above their thresholds, e.g. ``score 30.1 > 21.3``, '' when none is), None
-    without the status."""
+    a value it lacks; flagged when WARN or worse or ``flagged: true``; ``why``, for a flagged
+    image, names the figures above their thresholds, e.g. ``score 30.1 > 21.3``, or else gives
+    the score and its threshold as they are; '' for an image not flagged), None without the
+    status."""
     for st in msg.status:
         if st.name == QUALITY_STATUS or st.name.endswith('/' + QUALITY_STATUS):
             values = {kv.key: kv.value for kv in st.values}
             level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
             flagged = (level >= DiagnosticStatus.WARN[0]
                        or values.get('flagged', '').lower() == 'true')
-            why = []
-            if _above(values, 'score', 'threshold'):
-                why.append(f'score {values["score"]} > {values["threshold"]}')
-            if _above(values, 'disagreement', 'disagreement_threshold'):
-                why.append(f'SVRs and shape head apart {values["disagreement"]} > '
-                           f'{values["disagreement_threshold"]}')
-            return flagged, values.get('score', ''), values.get('threshold', ''), ', '.join(why)
+            score, threshold = values.get('score', ''), values.get('threshold', '')
+            return flagged, score, threshold, _why(values) if flagged else ''
     return None
+
+
+def _why(values: dict[str, str]) -> str:
+    """What flagged an image, from its quality values (see :func:`read_quality`)."""
+    why = []
+    if _above(values, 'score', 'threshold'):
+        why.append(f'score {values["score"]} > {values["threshold"]}')
+    if _above(values, 'disagreement', 'disagreement_threshold'):
+        why.append(f'SVRs and shape head apart {values["disagreement"]} > '
+                   f'{values["disagreement_threshold"]}')
+    if not why and values.get('score'):          # a NaN score, say: show what there is
+        why.append(f'score {values["score"]}, threshold {values.get("threshold", "")}')
+    return ', '.join(why)

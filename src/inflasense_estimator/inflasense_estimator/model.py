@@ -22,7 +22,9 @@ with a one-line message naming the file.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import time
 import zipfile
 from collections.abc import Mapping, Sequence
@@ -150,8 +152,12 @@ class PositionModel:
         missing = [a for a in axes if a not in self.axes]
         if not axes or missing:
             raise ModelError(f'axes {axes!r}: the model has only {self.axis_names!r}')
+        guard = self.guard
+        if guard is not None and guard.disagree_scale is not None and set(axes) != set(AXES):
+            # the disagreement's threshold is one of all three axes' distance: off with fewer
+            guard = dataclasses.replace(guard, disagree_scale=None, disagree_threshold=math.inf)
         return PositionModel(self.S, self.mean, self.std, {a: self.axes[a] for a in axes},
-                             self.meta, self.shape, self.guard)
+                             self.meta, self.shape, guard)
 
     def to_xyz(self, r_mm: np.ndarray) -> np.ndarray:
         """Positions (n, len(axes)) of :meth:`predict_mm` as (n, 3) x, y, z columns, NaN for

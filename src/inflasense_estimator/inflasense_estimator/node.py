@@ -146,7 +146,7 @@ class EstimatorNode(GraphNode):
         self._pub.publish(out)
         if self.shape is not None or self.guard is not None:
             score = None if self.guard is None else float(self.guard.score(Z)[0])
-            disagreement = 0.0
+            disagreement = math.nan        # no head: no check
             if self.shape is not None:
                 y, sd = self.shape.predict(Z, score)
                 if self.guard is not None:
@@ -182,7 +182,8 @@ class EstimatorNode(GraphNode):
         self.last_disagreement = disagreement
         self.last_flagged = flagged
         self.flagged += flagged
-        check = None if g.disagree_scale is None else (disagreement, g.disagree_threshold)
+        check = (None if g.disagree_scale is None or math.isnan(disagreement)
+                 else (disagreement, g.disagree_threshold))
         out = quality_array(header, score, self.threshold, flagged, check)
         self._quality_pub.publish(out)
 

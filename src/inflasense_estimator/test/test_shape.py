@@ -293,6 +293,11 @@ def test_a_version_3_file_has_no_disagreement_check(trained, tmp_path):
 
     def to_v3(arrays, meta):
         meta['format_version'] = 3
+    # the threshold is one of all three axes' distance: a model of fewer axes has no check
+    assert back.subset('z').guard.disagree_scale is None
+    assert back.subset('z').guard.disagree_threshold == math.inf
+    assert back.subset('zyx').guard.disagree_scale.tolist() == [1.0, 2.0, 3.0]
+    assert back.subset('z').guard.threshold == back.guard.threshold
     old = PositionModel.load(_rewrite(path, tmp_path / 'v3.npz', to_v3))
     assert old.guard.disagree_scale is None and old.guard.disagree_threshold == math.inf
     assert old.guard.disagreement(np.ones((2, 3)), np.zeros((2, 9))).tolist() == [0.0, 0.0]
