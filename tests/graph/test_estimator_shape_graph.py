@@ -83,18 +83,18 @@ def test_pose_shape_and_quality_of_every_image(procs, probe, model_file):
     model = PositionModel.load(model_file)
 
     def offline(img):
-        """(features' standardized row, guard score, head's outputs and sd, SVRs' point,
-        disagreement) as the node computes them."""
+        """(guard score, head's outputs and sd, SVRs' point, disagreement) as the node
+        computes them."""
         vec = extract_features(img, 3).astype(np.float32).astype(np.float64)
         Z = model.standardize(vec)
         score = model.guard.score(Z)
         y, sd = model.shape.predict(Z, score)
         svr = model.to_xyz(model.predict_standardized_mm(Z))
-        return Z, score, y, sd, svr, float(model.guard.disagreement(svr, y)[0])
+        return score, y, sd, svr, float(model.guard.disagreement(svr, y)[0])
     # the warm-up image (sent until the node answers, so counted an unknown number of times in
     # the diagnostics) is one the guard passes
     def passes(img) -> bool:
-        _, score, _, _, _, dis = offline(img)
+        score, _, _, _, dis = offline(img)
         return not model.guard.flags(score, dis)[0]
     warm = next(img for img in imgs if passes(img))
 
@@ -115,7 +115,7 @@ def test_pose_shape_and_quality_of_every_image(procs, probe, model_file):
             f'pose, shape and quality of image {k}')
     kinds = []
     for k, t in enumerate(stamps):
-        Z, score, y, sd, svr, dis = offline(imgs[k])
+        score, y, sd, svr, dis = offline(imgs[k])
         head_poi = y[0, :3].copy()
         y = model.shape.blend_poi(y, svr)
         y, sd = y[0], sd[0]

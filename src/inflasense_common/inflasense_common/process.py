@@ -7,6 +7,7 @@ import ctypes
 import os
 import signal
 import sys
+import threading
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -66,7 +67,6 @@ class StopSignals:
 
     def __init__(self, on_signal: Callable[[int], None],
                  signals: Iterable[int] = (signal.SIGINT, signal.SIGTERM)) -> None:
-        import threading
         self._on_signal = on_signal
         self.received: list[int] = []
         self._r, self._w = os.pipe()
@@ -94,8 +94,6 @@ class StopSignals:
         """Stop watching. ``restore_handlers=False`` ignores the signals from now on (a process
         on its way out: the interpreter's finalization resets Python handlers to the default
         action, so a second SIGTERM would kill it; an ignored signal stays ignored)."""
-        import os
-        import signal
         signal.set_wakeup_fd(self._old_fd)
         for s, h in self._old.items():
             if restore_handlers:

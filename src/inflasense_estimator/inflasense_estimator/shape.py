@@ -392,11 +392,9 @@ class Guard:
         """(n,) distance between the SVRs' points ``svr_mm`` (n, 3; NaN for an axis without an
         SVR) and the head's (the first 3 columns of ``head_mm``), each axis over its
         ``disagree_scale``; axes without an SVR do not count. Zeros without a scale."""
-        svr = np.atleast_2d(np.asarray(svr_mm, dtype=np.float64))
         if self.disagree_scale is None:
-            return np.zeros(svr.shape[0])
-        d = (svr - np.atleast_2d(head_mm)[:, :3]) / self.disagree_scale
-        return np.sqrt(np.nansum(d * d, axis=1))
+            return np.zeros(np.atleast_2d(svr_mm).shape[0])
+        return _scaled_distance(svr_mm, head_mm, self.disagree_scale)
 
     def flags(self, score: np.ndarray | float, disagreement: np.ndarray | float,
               threshold: float | None = None) -> np.ndarray:
@@ -416,6 +414,14 @@ class Guard:
             out['disagree_scale'] = [float(v) for v in self.disagree_scale]
             out['disagree_threshold'] = float(self.disagree_threshold)
         return out
+
+
+def _scaled_distance(svr_mm: np.ndarray, head_mm: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """(n,) root of the summed squares of (SVRs' point - head's point) / ``scale`` per axis,
+    NaN axes (no SVR) left out."""
+    d = (np.atleast_2d(np.asarray(svr_mm, dtype=np.float64))
+         - np.atleast_2d(head_mm)[:, :3]) / scale
+    return np.sqrt(np.nansum(d * d, axis=1))
 
 
 def whitening(Z: np.ndarray, floor: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
@@ -451,8 +457,7 @@ def fit_disagreement(svr_mm: np.ndarray, head_mm: np.ndarray, *,
     with np.errstate(invalid='ignore'):
         scale = np.nanstd(d, axis=0) if np.isfinite(d).any() else np.ones(3)
     scale = np.where(np.isfinite(scale) & (scale > 1e-6), scale, 1.0)
-    g = Guard(np.zeros((1, 1)), 1, math.inf, np.zeros(1), np.eye(1), scale)
-    dist = g.disagreement(svr_mm, head_mm)
+    dist = _scaled_distance(svr_mm, head_mm, scale)
     return scale, max(float(np.quantile(dist, quantile) * margin), 1e-9)
 
 
