@@ -16,7 +16,8 @@ from inflasense_common.errors import InflasenseError
 from inflasense_common.ros_env import apply_localhost_default
 
 VERBS = ('launch', 'record', 'play', 'echo', 'hz', 'info', 'generate', 'train', 'evaluate',
-         'paper', 'ablation', 'results', 'bench', 'tof', 'camera', 'mocap', 'identify')
+         'paper', 'ablation', 'results', 'bench', 'tof', 'camera', 'mocap', 'identify',
+         'lidfit')
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -215,12 +215,13 @@ def undistort(theta_d: np.ndarray, d: Sequence[float], theta_max: float = 1.75) 
 
 
 @lru_cache(maxsize=4)
-def _atlas(pattern_seed: int, mm_per_px: float) -> tuple[np.ndarray, tuple, tuple, int, int]:
+def _atlas(pattern_seed: int, mm_per_px: float, lid_layout: str = 'paper'
+           ) -> tuple[np.ndarray, tuple, tuple, int, int]:
     """Texture atlas: level 0 tiles in the first row, half-resolution tiles below.
 
     Returns (atlas float32, level-0 tile origins, level-1 tile origins, side0, side1).
     """
-    tex = pattern.pattern_textures(N_BELLOWS, mm_per_px, pattern_seed)
+    tex = pattern.pattern_textures(N_BELLOWS, mm_per_px, pattern_seed, lid_layout=lid_layout)
     s0 = tex[0].shape[0]
     lvl1 = [cv2.pyrDown(t) for t in tex]
     s1 = lvl1[0].shape[0]
@@ -260,6 +261,7 @@ class FisheyeRenderer:
         jpeg_quality: MJPEG quality of the output (0: no compression, as YUYV).
         noise: sensor noise and frame-to-frame nuisances on (off gives the expected image).
         pattern_seed: layout of the painted pattern (one actuator).
+        lid_layout: how the lid is painted (``pattern.LID_LAYOUTS``).
         mm_per_texel: texture resolution (mm).
         mount_yaw_rad: how the camera is turned in its seat about the actuator axis: the
             image's columns (u) run along ``inflasense_base`` x turned by this angle.
@@ -269,7 +271,7 @@ class FisheyeRenderer:
                  f_px: float | None = None, dist: Sequence[float] = ELP_D, grid_step: int = 8,
                  jpeg_quality: int = JPEG_QUALITY, noise: bool = True,
                  pattern_seed: int = pattern.PATTERN_SEED, mm_per_texel: float = 0.2,
-                 mount_yaw_rad: float = MOUNT_YAW_RAD) -> None:
+                 mount_yaw_rad: float = MOUNT_YAW_RAD, lid_layout: str = 'paper') -> None:
         if width % grid_step or height % grid_step:
             raise ValueError(f'image size {width}x{height} must be a multiple of '
                              f'grid_step {grid_step}')
@@ -290,7 +292,10 @@ class FisheyeRenderer:
         self._rng = np.random.default_rng([self.seed, 7])
         self._texel_m = mm_per_texel * 1e-3
         (self._atlas, self._o0, self._o1,
-         self._s0, self._s1) = _atlas(int(pattern_seed), float(mm_per_texel))
+         self._s0, self._s1) = _atlas(int(pattern_seed), float(mm_per_texel),
+                                      pattern.check_lid_layout(lid_layout))
+        self.pattern_seed = int(pattern_seed)
+        self.lid_layout = lid_layout
         self.outer_r = pattern.OUTER_RADIUS_M
         self.cutout_r = pattern.CUTOUT_RADIUS_M
         # coarse rays: sample j sits at full-res x = step (j + 0.5) - 0.5 (cv2.resize's grid)

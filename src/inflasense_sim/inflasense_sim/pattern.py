@@ -49,6 +49,15 @@ DOTS_PER_LAYER = 36
 PAINT_EDGE_SIGMA_M = 0.00015
 #: Default seed of the pattern layout: one fixed actuator.
 PATTERN_SEED = 2019
+#: How the lid is painted: ``paper`` as the rings (``DOTS_PER_LAYER`` dots over the disc out to
+#: 1.5 cut-out radii), or ``dense``: ``DENSE_LID_DOTS`` dots of the same size, at least
+#: ``DENSE_LID_SPACING_M`` apart, inside ``DENSE_LID_RADIUS_M``, the disc that the three
+#: cut-outs keep in view [A: a stencil with more holes; docs/estimator.md, "Pattern-feature
+#: combinations", measures what it does for the lid's tilt].
+LID_LAYOUTS = ('paper', 'dense')
+DENSE_LID_DOTS = 90
+DENSE_LID_SPACING_M = 0.0042
+DENSE_LID_RADIUS_M = 0.030
 
 
 @dataclass(frozen=True)
@@ -61,26 +70,46 @@ class LayerPattern:
     dots_xy_m: np.ndarray            # (N, 2) dot centres
 
 
+def check_lid_layout(lid_layout: str) -> str:
+    """``lid_layout`` if it is one of ``LID_LAYOUTS``.
+
+    Raises:
+        ValueError: another name.
+    """
+    if lid_layout not in LID_LAYOUTS:
+        raise ValueError(f'unknown lid layout {lid_layout!r} '
+                         f'(expected one of: {", ".join(LID_LAYOUTS)})')
+    return lid_layout
+
+
 def layer_pattern(index: int, n_layers: int = 4, pattern_seed: int = PATTERN_SEED,
                   cutout_radius_m: float = CUTOUT_RADIUS_M,
-                  outer_radius_m: float = OUTER_RADIUS_M) -> LayerPattern:
+                  outer_radius_m: float = OUTER_RADIUS_M,
+                  lid_layout: str = 'paper') -> LayerPattern:
     """The fixed random layout of layer ``index`` (the last layer is the closed lid).
 
     Dots are thrown uniformly over the annulus from just outside the dashed ring out to where
     the camera can still see the sheet through the cut-out below (on the lid: over the disc),
     and kept if no closer than ``DOT_MIN_SPACING_M`` to one already placed, until
-    ``DOTS_PER_LAYER`` are placed.
+    ``DOTS_PER_LAYER`` are placed. A ``dense`` lid (``LID_LAYOUTS``) has ``DENSE_LID_DOTS`` of
+    them, ``DENSE_LID_SPACING_M`` apart, inside ``DENSE_LID_RADIUS_M``; the rings are the same
+    in both layouts.
     """
+    check_lid_layout(lid_layout)
     rng = np.random.default_rng([pattern_seed, index])
     lid = index == n_layers - 1
+    dense = lid and lid_layout == 'dense'
     rc = 0.0 if lid else cutout_radius_m
     ring_r = LID_RING_RADIUS_M if lid else rc + RING_OFFSET_M
     r_min = 0.003 if lid else ring_r + RING_WIDTH_M / 2 + DOT_DIAMETER_M
     # where the camera can see the sheet: ring sheets out to ~2 r_c, the lid inside ~1.5 r_c
     r_max = min(outer_radius_m - 0.005, (1.5 if lid else 2.0) * cutout_radius_m + 0.003)
+    count, spacing = DOTS_PER_LAYER, DOT_MIN_SPACING_M
+    if dense:
+        r_max, count, spacing = DENSE_LID_RADIUS_M, DENSE_LID_DOTS, DENSE_LID_SPACING_M
     dots: list[tuple[float, float]] = []
-    for _ in range(20000):
-        if len(dots) >= DOTS_PER_LAYER:
+    for _ in range(20000 if not dense else 100000):
+        if len(dots) >= count:
             break
         # area-uniform radius in the annulus
         r = np.sqrt(rng.uniform(r_min ** 2, r_max ** 2))
@@ -88,7 +117,7 @@ def layer_pattern(index: int, n_layers: int = 4, pattern_seed: int = PATTERN_SEE
         if lid and abs(r - ring_r) < RING_WIDTH_M / 2 + DOT_DIAMETER_M:
             continue
         p = (r * np.cos(phi), r * np.sin(phi))
-        if all((p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2 >= DOT_MIN_SPACING_M ** 2 for q in dots):
+        if all((p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2 >= spacing ** 2 for q in dots):
             dots.append(p)
     return LayerPattern(cutout_radius_m=rc, ring_radius_m=ring_r,
                         ring_phase_rad=float(rng.uniform(0, 2 * np.pi)),
@@ -138,13 +167,15 @@ def paint_mask(pat: LayerPattern, size_px: int, mm_per_px: float,
 def layer_texture(index: int, n_layers: int = 4, mm_per_px: float = 0.2,
                   pattern_seed: int = PATTERN_SEED,
                   cutout_radius_m: float = CUTOUT_RADIUS_M,
-                  outer_radius_m: float = OUTER_RADIUS_M) -> np.ndarray:
+                  outer_radius_m: float = OUTER_RADIUS_M,
+                  lid_layout: str = 'paper') -> np.ndarray:
     """Albedo texture (float32, square, side covering the sheet's 2 x outer radius).
 
     Paint albedo varies smoothly (sprayed coats), the fabric finely (weave); both fixed per
     layer by the seed.
     """
-    pat = layer_pattern(index, n_layers, pattern_seed, cutout_radius_m, outer_radius_m)
+    pat = layer_pattern(index, n_layers, pattern_seed, cutout_radius_m, outer_radius_m,
+                        lid_layout)
     size = int(np.ceil(2 * outer_radius_m * 1e3 / mm_per_px)) + 2
     paint = paint_mask(pat, size, mm_per_px, supersample=2)
     rng = np.random.default_rng([pattern_seed, index, 1])
@@ -161,7 +192,9 @@ def layer_texture(index: int, n_layers: int = 4, mm_per_px: float = 0.2,
 def pattern_textures(n_layers: int = 4, mm_per_px: float = 0.2,
                      pattern_seed: int = PATTERN_SEED,
                      cutout_radius_m: float = CUTOUT_RADIUS_M,
-                     outer_radius_m: float = OUTER_RADIUS_M) -> list[np.ndarray]:
+                     outer_radius_m: float = OUTER_RADIUS_M,
+                     lid_layout: str = 'paper') -> list[np.ndarray]:
     """The albedo textures of all layers, bottom to top (the last is the closed lid)."""
-    return [layer_texture(i, n_layers, mm_per_px, pattern_seed, cutout_radius_m, outer_radius_m)
+    return [layer_texture(i, n_layers, mm_per_px, pattern_seed, cutout_radius_m, outer_radius_m,
+                          lid_layout)
             for i in range(n_layers)]

@@ -1,0 +1,93 @@
+"""Fit the lid's pose to its painted dots on simulated frames: what each lid layout gives.
+
+Renders a lateral run (every nuisance on) with the lid painted as in the paper (`paper`) or
+densely where the cut-outs keep it in view (`dense`), fits the lid's centre and tilt to the dots
+it sees from a start a few mm and degrees off the truth (a stand-in for the shape head's
+estimate), and prints per band of elongation how many fits were accepted, their tilt and centre
+errors, and the tilt error of the start (docs/estimator.md, "Pattern-feature combinations").
+
+Examples:
+  inflasense lidfit
+  inflasense lidfit --layout dense --seed 14 --every 5 --json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from ..argtypes import non_negative, number
+
+BANDS_MM = (0.0, 30.0, 40.0)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--layout', choices=('paper', 'dense', 'both'), default='both',
+                        help='how the lid is painted (default both)')
+    parser.add_argument('--seed', type=number(int, minimum=0), default=13, metavar='K',
+                        help='seed of the lateral run (default 13)')
+    parser.add_argument('--frames', type=number(int, minimum=1), default=500, metavar='N',
+                        help='frames of the run at 10 Hz (default 500)')
+    parser.add_argument('--every', type=number(int, minimum=1), default=10, metavar='N',
+                        help='fit every N-th frame (default 10)')
+    parser.add_argument('--start-mm', type=non_negative, default=3.0, metavar='MM',
+                        help="the start's error per axis, 1 sigma (default 3 mm)")
+    parser.add_argument('--start-deg', type=non_negative, default=3.0, metavar='DEG',
+                        help="the start's tilt error per axis, 1 sigma (default 3 deg)")
+    parser.add_argument('--json', action='store_true', help='print the figures as JSON')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+
+
+def _fmt(v: float, digits: int = 2) -> str:
+    return '-' if not math.isfinite(v) else f'{v:.{digits}f}'
+
+
+def table(rows: list[dict]) -> str:
+    """The summaries as a text table."""
+    head = (f'{"layout":<7} {"lid above":>9} {"frames":>6} {"accepted":>8} {"tilt RMSE":>9} '
+            f'{"median":>6} {"centre RMSE x / y / z":>22} {"start":>6} {"fits+start":>10}')
+    lines = [head, '-' * len(head)]
+    for r in rows:
+        c = ' / '.join(_fmt(v) for v in r['centre_rmse_mm'])
+        lines.append(f'{r["layout"]:<7} {r["above_mm"]:>6.0f} mm {r["frames"]:>6d} '
+                     f'{r["accepted"]:>8d} {_fmt(r["tilt_rmse_deg"]):>9} '
+                     f'{_fmt(r["tilt_median_deg"]):>6} {c:>22} '
+                     f'{_fmt(r["start_tilt_rmse_deg"]):>6} '
+                     f'{_fmt(r["with_start_tilt_rmse_deg"]):>10}')
+    return '\n'.join(lines)
+
+
+def main(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from inflasense_sim.lidfit import MIN_MATCHED, study
+    layouts = ('paper', 'dense') if args.layout == 'both' else (args.layout,)
+    per = len(range(0, args.frames, args.every))
+    rows = []
+    with tqdm(total=per * len(layouts), desc='lidfit', unit='frame', file=sys.stderr,
+              disable=args.no_progress) as bar:
+        for lay in layouts:
+            done = [0]
+
+            def tick(n: int, done: list[int] = done) -> None:
+                bar.update(n - done[0])
+                done[0] = n
+            res = study(seed=args.seed, frames=args.frames, every=args.every, lid_layout=lay,
+                        start_mm=args.start_mm, start_deg=args.start_deg, progress=tick)
+            rows += [dict(layout=lay, **s) for s in res.summary(BANDS_MM)]
+    if args.json:
+        clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else
+                      [None if not math.isfinite(x) else x for x in v] if isinstance(v, list)
+                      else v) for k, v in r.items()} for r in rows]
+        print(json.dumps({'seed': args.seed, 'frames': args.frames, 'every': args.every,
+                          'start_mm': args.start_mm, 'start_deg': args.start_deg,
+                          'min_matched': MIN_MATCHED, 'bands': clean}, indent=1))
+        return 0
+    print(f'lid fitted to its dots: lateral run, seed {args.seed}, every {args.every}th of '
+          f'{args.frames} frames; start {args.start_mm:g} mm and {args.start_deg:g} deg off '
+          f'per axis; a fit is accepted with at least {MIN_MATCHED} dots matched')
+    print(table(rows))
+    print('tilt in deg, centre in mm; "start": the start\'s tilt RMSE; "fits+start": the '
+          'accepted fits, the start elsewhere')
+    return 0

@@ -1,0 +1,118 @@
+"""The lid's pose fitted to its painted dots, and the lid layouts it is a study of."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from inflasense_sim import pattern as pt
+from inflasense_sim.camera_model import FisheyeRenderer, state_for
+from inflasense_sim.lidfit import MIN_MATCHED, LidFitter, detect_dots, study, tilt_between_deg
+from inflasense_sim.nuisance import SHEET_FIELDS
+from inflasense_sim.scenarios import with_nuisance
+from inflasense_sim.state import NUISANCE_LEN
+
+
+def test_the_dense_lid_is_spaced_inside_its_disc_and_leaves_the_rings_alone():
+    dense = pt.layer_pattern(3, lid_layout='dense')
+    paper = pt.layer_pattern(3)
+    assert len(dense.dots_xy_m) == pt.DENSE_LID_DOTS > len(paper.dots_xy_m)
+    r = np.hypot(*dense.dots_xy_m.T)
+    assert r.max() <= pt.DENSE_LID_RADIUS_M
+    assert np.all(np.abs(r - dense.ring_radius_m) > pt.RING_WIDTH_M / 2 + pt.DOT_DIAMETER_M / 2)
+    d = np.linalg.norm(dense.dots_xy_m[:, None] - dense.dots_xy_m[None], axis=2)
+    d[np.diag_indices_from(d)] = np.inf
+    assert d.min() >= pt.DENSE_LID_SPACING_M - 1e-12
+    for i in range(3):           # the rings are painted the same either way
+        assert np.array_equal(pt.layer_pattern(i, lid_layout='dense').dots_xy_m,
+                              pt.layer_pattern(i).dots_xy_m)
+    with pytest.raises(ValueError, match='lid layout'):
+        pt.layer_pattern(3, lid_layout='sparse')
+    with pytest.raises(ValueError, match='lid layout'):
+        FisheyeRenderer(lid_layout='sparse')
+
+
+def test_the_dense_lid_changes_only_the_lid_in_the_image():
+    st = state_for(0.060)
+    a = FisheyeRenderer(noise=False, jpeg_quality=0).render(st).astype(int)
+    b = FisheyeRenderer(noise=False, jpeg_quality=0, lid_layout='dense').render(st).astype(int)
+    changed = np.abs(a - b) > 20
+    assert changed.sum() > 500
+    # the lid is seen through the cut-outs, about the image's centre
+    v, u = np.nonzero(changed)
+    assert np.hypot(u - 319.5, v - 239.5).max() < 200
+
+
+def _tilted(slip_m: float = 0.0, turn_deg: float = 0.0):
+    st = state_for(0.065, lateral_m=(0.010, -0.004), tilt=np.radians([8.0, -5.0]))
+    nu = np.zeros(NUISANCE_LEN)
+    nu[3 * SHEET_FIELDS + 0] = slip_m
+    nu[3 * SHEET_FIELDS + 2] = np.radians(turn_deg)
+    return with_nuisance(st, tuple(nu))
+
+
+def _poses(st):
+    return [np.array([q.x * 1e3, q.y * 1e3, q.z * 1e3, np.degrees(q.tilt_x),
+                      np.degrees(q.tilt_y)]) for q in st.layers]
+
+
+def _slope(poses):
+    return (poses[-1][2] - poses[-2][2]) * 1e-3 / 2 / pt.OUTER_RADIUS_M
+
+
+def test_detected_dots_are_the_lid_dots_where_they_are_projected():
+    st = _tilted()
+    ren = FisheyeRenderer(seed=3, noise=False, lid_layout='dense')
+    fitter = LidFitter(ren)
+    poses = _poses(st)
+    lid = poses[-1]
+    truth = np.r_[lid, 0.0, 0.0, 0.0, _slope(poses)]
+    blobs = fitter.in_view(detect_dots(ren.render(st)), poses[:-1])
+    proj = fitter.project(truth)
+    near = np.linalg.norm(proj[:, None] - blobs[None], axis=2).min(1) < 1.5
+    assert near.sum() >= MIN_MATCHED
+    # most blobs in view are the lid's dots; the rest are short dashes of its ring, which the
+    # match leaves out
+    on_dot = np.linalg.norm(blobs[:, None] - proj[None], axis=2).min(1) < 1.5
+    assert on_dot.mean() > 0.7
+
+
+@pytest.mark.parametrize('slip_m, turn_deg', [(0.0, 0.0), (0.005, 4.0)])
+def test_the_fit_finds_a_tilted_lid_from_a_start_off_by_mm_and_degrees(slip_m, turn_deg):
+    st = _tilted(slip_m, turn_deg)
+    ren = FisheyeRenderer(seed=5, lid_layout='dense')          # image noise and MJPEG on
+    fitter = LidFitter(ren)
+    poses = _poses(st)
+    lid = poses[-1]
+    start = lid + np.array([2.5, -2.5, 2.0, 3.0, -3.0])
+    assert tilt_between_deg(start[3:], lid[3:]) > 4.0
+    fit = fitter.fit(ren.render(st), start[:3], start[3:], poses[:-1], _slope(poses))
+    assert fit.accepted and fit.matched >= MIN_MATCHED
+    assert fit.residual_px < 1.5
+    assert tilt_between_deg(fit.tilt_deg, lid[3:]) < 0.5
+    # the paint's slip along x trades with the centre's x; y and z stay pinned
+    assert abs(fit.centre_mm[1] - lid[1]) < 1.0 and abs(fit.centre_mm[2] - lid[2]) < 1.0
+
+
+def test_the_paper_lid_shows_too_few_dots_and_a_blank_image_none():
+    st = _tilted()
+    ren = FisheyeRenderer(seed=5)
+    poses = _poses(st)
+    lid = poses[-1]
+    fit = LidFitter(ren).fit(ren.render(st), lid[:3], lid[3:], poses[:-1], _slope(poses))
+    assert not fit.accepted and fit.matched < MIN_MATCHED
+    blank = LidFitter(ren).fit(np.zeros((480, 640), np.uint8), lid[:3], lid[3:], poses[:-1],
+                               _slope(poses))
+    assert not blank.accepted and blank.matched == 0
+    assert np.array_equal(blank.tilt_deg, lid[3:])       # the start, untouched
+
+
+def test_study_reports_per_band_and_is_reproducible():
+    a = study(seed=13, frames=300, every=60, lid_layout='dense')
+    b = study(seed=13, frames=300, every=60, lid_layout='dense')
+    assert a.tilt_err == b.tilt_err and len(a.z_mm) == 5
+    rows = a.summary((0.0, 1e6))
+    assert rows[0]['frames'] == 5 and rows[1]['frames'] == 0
+    assert 0 <= rows[0]['accepted'] <= 5
+    acc = np.asarray(a.accepted)
+    fused = np.where(acc, a.tilt_err, a.start_tilt_err)
+    assert rows[0]['with_start_tilt_rmse_deg'] == pytest.approx(np.sqrt(np.mean(fused ** 2)))
