@@ -324,3 +324,30 @@ def test_a_bad_fault_is_refused_in_one_line(tmp_path):
     assert r.returncode != 0 and "unknown fault 'dust'" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and 'Traceback' not in r.stderr
     assert not (tmp_path / 'y').exists()
+
+
+def test_a_dense_lid_is_rendered_recorded_and_not_taken_for_the_papers(tmp_path):
+    from inflasense_common.images import image_to_array
+    from inflasense_sim.dataset import made_by_this_simulator
+
+    def first_image(out):
+        with BagReader(out) as bag:
+            m = next(bag.messages(['/camera/image_raw']))
+        return image_to_array(deserialize(m.data, m.msgtype)).astype(int)
+    paper, dense = tmp_path / 'paper', tmp_path / 'dense'
+    generate(paper, GenerateSpec('collect', 2, seed=4), workers=0, progress=False)
+    generate(dense, GenerateSpec('collect', 2, seed=4, lid_layout='dense'), workers=0,
+             progress=False)
+    assert json.loads((dense / META_FILE).read_text())['lid_layout'] == 'dense'
+    assert json.loads((paper / META_FILE).read_text())['lid_layout'] == 'paper'
+    assert (np.abs(first_image(dense) - first_image(paper)) > 20).sum() > 100
+    assert made_by_this_simulator(paper) and not made_by_this_simulator(dense)
+    assert made_by_this_simulator(dense, lid_layout='dense')
+    with pytest.raises(GenerateError, match='lid layout'):
+        GenerateSpec('collect', 2, lid_layout='sparse').validate()
+    with pytest.raises(GenerateError, match='simulated camera'):
+        generate(tmp_path / 'x', GenerateSpec('collect', 2, lid_layout='dense'),
+                 renderer_factory=StandIn, workers=0, progress=False)
+    r = run_cli('generate', '-o', str(tmp_path / 'y'), '--scenario', 'collect', '--frames', '2',
+                '--lid-layout', 'sparse', timeout=60)
+    assert r.returncode == 2 and 'invalid choice' in r.stderr

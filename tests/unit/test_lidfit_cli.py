@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from conftest import run_cli
 
 
@@ -32,3 +33,42 @@ def test_lidfit_table_and_bad_input():
     bad = run_cli('lidfit', '--every', '0', timeout=60)
     assert bad.returncode == 2 and 'must be >= 1' in bad.stderr
     assert 'Traceback' not in bad.stderr
+
+
+@pytest.fixture(scope='module')
+def dense_run(tmp_path_factory):
+    """A small dense-lid training run, a lateral test run and a model with a shape head."""
+    d = tmp_path_factory.mktemp('dense')
+    for name, scenario, frames, seed in (('collect', 'collect', 800, 11),
+                                         ('test', 'lateral', 60, 13)):
+        r = run_cli('generate', '-o', str(d / name), '--scenario', scenario, '--frames',
+                    str(frames), '--seed', str(seed), '--lid-layout', 'dense', '--workers', '1',
+                    '--no-progress', timeout=600)
+        assert r.returncode == 0, r.stderr
+    r = run_cli('train', str(d / 'collect'), '-o', str(d / 'model.npz'), '--quiet',
+                timeout=600)
+    assert r.returncode == 0, r.stderr
+    return d
+
+
+def test_lidfit_of_a_bag_starts_from_the_shape_head(dense_run):
+    r = run_cli('lidfit', '--bag', str(dense_run / 'test'), '--model',
+                str(dense_run / 'model.npz'), '--every', '2', '--json', '--no-progress',
+                timeout=600)
+    assert r.returncode == 0, r.stderr
+    rows = json.loads(r.stdout)['bands']
+    assert [b['layout'] for b in rows] == ['dense'] * 3
+    whole = rows[0]
+    assert whole['frames'] == 30 and whole['accepted'] >= 10
+    # the fits where accepted, the head elsewhere: a better tilt than the head's alone
+    assert whole['with_start_tilt_rmse_deg'] < whole['start_tilt_rmse_deg']
+    assert whole['tilt_rmse_deg'] < 1.0
+
+
+def test_lidfit_of_a_bag_refuses_what_it_cannot_use(dense_run, tmp_path):
+    r = run_cli('lidfit', '--bag', str(dense_run / 'test'), timeout=60)
+    assert r.returncode == 1 and '--bag and --model go together' in r.stderr
+    r = run_cli('lidfit', '--bag', str(tmp_path), '--model', str(dense_run / 'model.npz'),
+                timeout=60)
+    assert r.returncode == 1 and 'generate.json' in r.stderr
+    assert 'Traceback' not in r.stderr

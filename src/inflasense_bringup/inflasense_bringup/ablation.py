@@ -56,11 +56,6 @@ def variants(asymmetry: bool = False) -> list[Variant]:
     return out
 
 
-def _renderer(kwargs: dict[str, Any], seed: int) -> Any:
-    from inflasense_sim.camera_model import FisheyeRenderer
-    return FisheyeRenderer(seed=seed, **kwargs)
-
-
 def run_variant(v: Variant, out: Path, frames: int, test_frames: int, seed: int,
                 progress: bool = False) -> dict[str, Any]:
     """Generate, train and test one variant in ``out`` (replaced); its RMSE per axis (mm)."""
@@ -69,13 +64,13 @@ def run_variant(v: Variant, out: Path, frames: int, test_frames: int, seed: int,
     from inflasense_estimator.dataset import load_dataset
     from inflasense_estimator.model import fit_model
     from inflasense_estimator.train import default_params
-    from inflasense_sim.dataset import GenerateSpec, generate
+    from inflasense_sim.dataset import GenerateSpec, generate, renderer_with
     from inflasense_sim.nuisance import NuisanceParams
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
     t0 = time.perf_counter()
-    factory: Callable[[int], Any] = functools.partial(_renderer, dict(v.renderer))
+    factory: Callable[[int], Any] = functools.partial(renderer_with, dict(v.renderer))
     params = replace(NuisanceParams(), **v.strengths) if v.strengths else None
     for name, scenario, n, s in (('collect', 'collect', frames, seed * 10 + 1),
                                  ('test', 'lateral', test_frames, seed * 10 + 3)):

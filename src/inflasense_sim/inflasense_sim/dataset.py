@@ -20,6 +20,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +41,7 @@ from inflasense_tof.node import TofConfig, range_msg
 from .faults import FaultError, check_fault
 from .nuisance import NuisanceParams, describe, parse_nuisances
 from .scenarios import SCENARIOS, Simulation, with_nuisance
-from .state import STATE_BATCH, STATE_LABEL
+from .state import STATE_BATCH, STATE_LABEL, SimState
 
 #: stamps of a generated bag start here, as those of a lockstep run: fixed, so bags are
 #: reproducible
@@ -68,6 +69,7 @@ class GenerateSpec:
     nuisances: str = 'all'         # the rig's nuisances (inflasense_sim.nuisance)
     fault: str = ''                # an unseen condition (inflasense_sim.faults); '': none
     fault_at_s: float = 0.0        # from this time of the run (s)
+    lid_layout: str = 'paper'      # how the lid is painted (pattern.LID_LAYOUTS)
 
     def validate(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -82,6 +84,10 @@ class GenerateSpec:
         if self.encoding not in ('mono8', 'bgr8'):
             raise GenerateError(f"encoding must be 'mono8' or 'bgr8', got {self.encoding!r}")
         parse_nuisances(self.nuisances)
+        from .pattern import LID_LAYOUTS
+        if self.lid_layout not in LID_LAYOUTS:
+            raise GenerateError(f'unknown lid layout {self.lid_layout!r} '
+                                f'(expected one of: {", ".join(LID_LAYOUTS)})')
         try:
             check_fault(self.fault, self.fault_at_s)
         except FaultError as exc:
@@ -229,6 +235,13 @@ def default_renderer(seed: int) -> Any:
     return FisheyeRenderer(seed=seed)
 
 
+def renderer_with(kwargs: dict[str, Any], seed: int) -> Any:
+    """The simulated camera with other ``FisheyeRenderer`` arguments (``kwargs``); with
+    ``functools.partial`` over the dict, a renderer factory that pickles into the workers."""
+    from .camera_model import FisheyeRenderer
+    return FisheyeRenderer(seed=seed, **kwargs)
+
+
 def _period_ns(hz: float) -> float:
     return 1e9 / hz
 
@@ -273,6 +286,20 @@ def _simulate(spec: GenerateSpec, nuisance_params: NuisanceParams | None = None
             snaps = []
 
 
+def simulate_states(spec: GenerateSpec, every: int = 1,
+                    nuisance_params: NuisanceParams | None = None
+                    ) -> Iterator[tuple[int, SimState]]:
+    """The plant's state at every ``every``-th camera frame of ``spec``'s run: (frame index,
+    state with its nuisances), as :func:`generate` renders them."""
+    from .plant import PlantParams, build_state
+    params = PlantParams()
+    for idx, snaps in _simulate(spec, nuisance_params):
+        if idx % every:
+            continue
+        _, t_ns, hs, p_g, hand_xy, hand_tilt, nu = snaps[-1]
+        yield idx, with_nuisance(build_state(params, hs, p_g, t_ns, hand_xy, hand_tilt), nu)
+
+
 def generate(out: str | Path, spec: GenerateSpec,
              renderer_factory: Callable[[int], Any] = default_renderer,
              workers: int | None = None, progress: bool = True,
@@ -298,6 +325,10 @@ def generate(out: str | Path, spec: GenerateSpec,
     """
     from tqdm import tqdm
     spec.validate()
+    if spec.lid_layout != 'paper':
+        if renderer_factory is not default_renderer:
+            raise GenerateError('a lid layout other than the paper\'s needs the simulated camera')
+        renderer_factory = partial(renderer_with, {'lid_layout': spec.lid_layout})
     out = Path(out)
     if out.exists():
         raise GenerateError(f'{out} exists already, not overwriting')
@@ -386,11 +417,11 @@ def _mount_yaw(factory: Callable[[int], Any]) -> float | None:
     return None
 
 
-def made_by_this_simulator(bag: str | Path) -> bool:
+def made_by_this_simulator(bag: str | Path, lid_layout: str = 'paper') -> bool:
     """Whether ``bag``'s ``generate.json`` says it was generated with this state layout, these
-    nuisance strengths and this camera turn, and the bag holds every topic generate writes now
-    (/mocap/shape, say, which older data sets lack): scripts reuse such a bag instead of
-    generating it again."""
+    nuisance strengths, this camera turn and the lid painted as ``lid_layout``, and the bag
+    holds every topic generate writes now (/mocap/shape, say, which older data sets lack):
+    scripts reuse such a bag instead of generating it again."""
     try:
         meta = json.loads((Path(bag) / META_FILE).read_text())
     except (OSError, ValueError):
@@ -399,7 +430,8 @@ def made_by_this_simulator(bag: str | Path) -> bool:
     from .camera_model import MOUNT_YAW_RAD
     if not (meta.get('state_label') == STATE_LABEL
             and meta.get('nuisance_strengths') == json.loads(json.dumps(strengths))
-            and meta.get('camera_mount_yaw_rad') == MOUNT_YAW_RAD):
+            and meta.get('camera_mount_yaw_rad') == MOUNT_YAW_RAD
+            and meta.get('lid_layout', 'paper') == lid_layout):
         return False
     try:
         with BagReader(bag) as reader:
@@ -411,4 +443,4 @@ def made_by_this_simulator(bag: str | Path) -> bool:
 
 __all__ = ['EPOCH_NS', 'META_FILE', 'TOPICS', 'GenerateError', 'GenerateSpec',
            'camera_info_msg', 'default_renderer', 'frame_rng', 'generate',
-           'made_by_this_simulator']
+           'made_by_this_simulator', 'renderer_with', 'simulate_states']

@@ -56,6 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f'{" | ".join(FAULTS)} (default: none)')
     parser.add_argument('--fault-at', type=float, default=0.0, metavar='S',
                         help='time of the run (s) from which the fault is on (default 0)')
+    parser.add_argument('--lid-layout', choices=('paper', 'dense'), default='paper',
+                        help="how the lid is painted: as the paper's rings (default) or densely "
+                             'where the cut-outs keep it in view (see inflasense lidfit)')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
@@ -64,7 +67,7 @@ def main(args: argparse.Namespace) -> int:
     spec = GenerateSpec(scenario=args.scenario, frames=args.frames, seed=args.seed,
                         rate_hz=args.rate, storage=args.storage, encoding=args.encoding,
                         nuisances=args.nuisances, fault=args.fault,
-                        fault_at_s=args.fault_at)
+                        fault_at_s=args.fault_at, lid_layout=args.lid_layout)
     spec.validate()
     if args.workers is not None and args.workers < 0:
         from inflasense_sim.dataset import GenerateError
@@ -73,14 +76,18 @@ def main(args: argparse.Namespace) -> int:
     counts = ', '.join(f'{t} {n}' for t, n in res['counts'].items())
     print(f"wrote {res['path']}: {spec.frames} frames of scenario {spec.scenario} "
           f"(seed {spec.seed}, nuisances {res['meta']['nuisances']}"
-          f"{f', fault {spec.fault} from {spec.fault_at_s:g} s' if spec.fault else ''}, "
+          f"{f', fault {spec.fault} from {spec.fault_at_s:g} s' if spec.fault else ''}"
+          f"{f', {spec.lid_layout} lid' if spec.lid_layout != 'paper' else ''}, "
           f"{spec.duration_s:.1f} s simulated) in {res['seconds']:.1f} s, "
           f"{res['frames_per_s']:.0f} frames/s")
     print(f'messages: {counts}')
     if args.preview:
+        from inflasense_sim.camera_model import FisheyeRenderer
         from inflasense_sim.preview import write_preview
         # its default grid: plant states at 10..70 mm elongation, 0, 15 and 30 mm lateral
-        paths = write_preview(args.preview, seed=spec.seed)
+        paths = write_preview(args.preview, seed=spec.seed,
+                              renderer=FisheyeRenderer(seed=spec.seed,
+                                                       lid_layout=spec.lid_layout))
         print(f'preview: {len(paths)} files in {args.preview}')
     sys.stdout.flush()
     return 0

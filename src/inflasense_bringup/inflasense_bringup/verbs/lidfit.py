@@ -1,14 +1,22 @@
-"""Fit the lid's pose to its painted dots on simulated frames: what each lid layout gives.
+"""Fit the lid's pose to its painted dots: what each lid layout gives the lid's tilt.
 
-Renders a lateral run (every nuisance on) with the lid painted as in the paper (`paper`) or
-densely where the cut-outs keep it in view (`dense`), fits the lid's centre and tilt to the dots
-it sees from a start a few mm and degrees off the truth (a stand-in for the shape head's
-estimate), and prints per band of elongation how many fits were accepted, their tilt and centre
-errors, and the tilt error of the start (docs/estimator.md, "Pattern-feature combinations").
+Without --bag: renders a lateral run (every nuisance on) with the lid painted as in the paper
+(`paper`) or densely where the cut-outs keep it in view (`dense`), and fits the lid's centre and
+tilt to the dots it sees from a start a few mm and degrees off the truth (a stand-in for the
+shape head's estimate, so that the fit is judged alone).
+
+With --bag and --model: fits the images of a simulated bag (inflasense generate, with its
+--lid-layout) from the model's own shape-head estimate, and compares the head's lid tilt, the
+fit's, and the two together (the fit where it is accepted, the head elsewhere) with the bag's
+/mocap/shape.
+
+Both print per band of elongation how many fits were accepted, their tilt and centre errors,
+and the tilt error of the start (docs/estimator.md, "Pattern-feature combinations").
 
 Examples:
   inflasense lidfit
   inflasense lidfit --layout dense --seed 14 --every 5 --json
+  inflasense lidfit --bag bags/dense/lateral_test --model bags/dense/model.npz
 """
 from __future__ import annotations
 
@@ -35,6 +43,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the start's error per axis, 1 sigma (default 3 mm)")
     parser.add_argument('--start-deg', type=non_negative, default=3.0, metavar='DEG',
                         help="the start's tilt error per axis, 1 sigma (default 3 deg)")
+    parser.add_argument('--bag', default=None, metavar='BAG',
+                        help='fit the images of this simulated bag instead (needs --model)')
+    parser.add_argument('--model', default=None, metavar='FILE',
+                        help='the model whose shape head gives the start (with --bag)')
     parser.add_argument('--json', action='store_true', help='print the figures as JSON')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
@@ -58,36 +70,55 @@ def table(rows: list[dict]) -> str:
     return '\n'.join(lines)
 
 
+def _print(rows: list[dict], title: str, args: argparse.Namespace, extra: dict) -> None:
+    from inflasense_estimator.lidfit import MIN_MATCHED, MIN_MATCHED_SHARE
+    if args.json:
+        clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else
+                      [None if not math.isfinite(x) else x for x in v] if isinstance(v, list)
+                      else v) for k, v in r.items()} for r in rows]
+        print(json.dumps({**extra, 'min_matched': MIN_MATCHED,
+                          'min_matched_share': MIN_MATCHED_SHARE, 'bands': clean}, indent=1))
+        return
+    print(f'{title}; a fit is accepted with at least {MIN_MATCHED} dots matched and '
+          f'{MIN_MATCHED_SHARE:.0%} of those in view')
+    print(table(rows))
+    print('tilt in deg, centre in mm; "start": the start\'s tilt RMSE; "fits+start": the '
+          'accepted fits, the start elsewhere')
+
+
 def main(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from inflasense_sim.lidfit import MIN_MATCHED, study
+    from inflasense_common.errors import ConfigError
+
+    from ..lidfit import study_bag, study_sim
+    if (args.bag is None) != (args.model is None):
+        raise ConfigError('--bag and --model go together')
+    if args.bag is not None:
+        with tqdm(desc='lidfit', unit='frame', file=sys.stderr,
+                  disable=args.no_progress) as bar:
+            res = study_bag(args.bag, args.model, every=args.every,
+                            progress=lambda n: bar.update(n - bar.n))
+        rows = [dict(layout=res.lid_layout, **s) for s in res.summary(BANDS_MM)]
+        which = 'every image' if args.every == 1 else f'every {args.every}th image'
+        _print(rows, f"lid fitted to its dots: {res.source}, {which}; start: the model's shape "
+               'head', args,
+               {'bag': args.bag, 'model': args.model, 'every': args.every})
+        return 0
     layouts = ('paper', 'dense') if args.layout == 'both' else (args.layout,)
     per = len(range(0, args.frames, args.every))
     rows = []
     with tqdm(total=per * len(layouts), desc='lidfit', unit='frame', file=sys.stderr,
               disable=args.no_progress) as bar:
         for lay in layouts:
-            done = [0]
-
-            def tick(n: int, done: list[int] = done) -> None:
-                bar.update(n - done[0])
-                done[0] = n
-            res = study(seed=args.seed, frames=args.frames, every=args.every, lid_layout=lay,
-                        start_mm=args.start_mm, start_deg=args.start_deg, progress=tick)
+            base = bar.n
+            res = study_sim(seed=args.seed, frames=args.frames, every=args.every,
+                            lid_layout=lay, start_mm=args.start_mm, start_deg=args.start_deg,
+                            progress=lambda n, base=base: bar.update(base + n - bar.n))
             rows += [dict(layout=lay, **s) for s in res.summary(BANDS_MM)]
-    if args.json:
-        clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else
-                      [None if not math.isfinite(x) else x for x in v] if isinstance(v, list)
-                      else v) for k, v in r.items()} for r in rows]
-        print(json.dumps({'seed': args.seed, 'frames': args.frames, 'every': args.every,
-                          'start_mm': args.start_mm, 'start_deg': args.start_deg,
-                          'min_matched': MIN_MATCHED, 'bands': clean}, indent=1))
-        return 0
-    print(f'lid fitted to its dots: lateral run, seed {args.seed}, every {args.every}th of '
-          f'{args.frames} frames; start {args.start_mm:g} mm and {args.start_deg:g} deg off '
-          f'per axis; a fit is accepted with at least {MIN_MATCHED} dots matched')
-    print(table(rows))
-    print('tilt in deg, centre in mm; "start": the start\'s tilt RMSE; "fits+start": the '
-          'accepted fits, the start elsewhere')
+    _print(rows, f'lid fitted to its dots: lateral run, seed {args.seed}, every {args.every}th '
+           f'of {args.frames} frames; start {args.start_mm:g} mm and {args.start_deg:g} deg off '
+           'per axis', args,
+           {'seed': args.seed, 'frames': args.frames, 'every': args.every,
+            'start_mm': args.start_mm, 'start_deg': args.start_deg})
     return 0

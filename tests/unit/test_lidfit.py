@@ -1,12 +1,16 @@
-"""The lid's pose fitted to its painted dots, and the lid layouts it is a study of."""
+"""The lid's pose fitted to its painted dots (inflasense_estimator.lidfit) on the simulator's
+images, and the lid layouts it is a study of."""
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
+from inflasense_bringup.lidfit import sim_fitter, study_sim
+from inflasense_estimator.lidfit import MIN_MATCHED, FisheyeCamera, detect_dots
+from inflasense_estimator.shape import tilt_error_deg
 from inflasense_sim import pattern as pt
-from inflasense_sim.camera_model import FisheyeRenderer, state_for
-from inflasense_sim.lidfit import MIN_MATCHED, LidFitter, detect_dots, study, tilt_between_deg
+from inflasense_sim.camera_model import FisheyeRenderer, rotation, state_for
 from inflasense_sim.nuisance import SHEET_FIELDS
 from inflasense_sim.scenarios import with_nuisance
 from inflasense_sim.state import NUISANCE_LEN
@@ -37,9 +41,20 @@ def test_the_dense_lid_changes_only_the_lid_in_the_image():
     b = FisheyeRenderer(noise=False, jpeg_quality=0, lid_layout='dense').render(st).astype(int)
     changed = np.abs(a - b) > 20
     assert changed.sum() > 500
-    # the lid is seen through the cut-outs, about the image's centre
-    v, u = np.nonzero(changed)
+    v, u = np.nonzero(changed)          # the lid is seen through the cut-outs, mid-image
     assert np.hypot(u - 319.5, v - 239.5).max() < 200
+
+
+def test_the_calibrated_camera_is_the_renderers():
+    ren = FisheyeRenderer(mount_yaw_rad=np.radians(30.0))
+    cam = FisheyeCamera.from_camera_info(ren.camera_info(), ren.mount_rotation)
+    p = np.random.default_rng(0).uniform([-0.05, -0.05, 0.01], [0.05, 0.05, 0.1], (40, 3))
+    assert np.abs(cam.project(p) - ren.project(p)).max() < 1e-6
+    rays = cam.rays(ren.project(p))
+    assert np.abs(rays - p / np.linalg.norm(p, axis=1, keepdims=True)).max() < 1e-6
+    assert np.isnan(cam.project(np.array([[0.0, 0.0, -0.01]]))).all()   # behind the lens
+    with pytest.raises(ValueError, match='equidistant'):
+        FisheyeCamera.from_camera_info({**ren.camera_info(), 'distortion_model': 'plumb_bob'})
 
 
 def _tilted(slip_m: float = 0.0, turn_deg: float = 0.0):
@@ -51,23 +66,23 @@ def _tilted(slip_m: float = 0.0, turn_deg: float = 0.0):
 
 
 def _poses(st):
-    return [np.array([q.x * 1e3, q.y * 1e3, q.z * 1e3, np.degrees(q.tilt_x),
-                      np.degrees(q.tilt_y)]) for q in st.layers]
-
-
-def _slope(poses):
-    return (poses[-1][2] - poses[-2][2]) * 1e-3 / 2 / pt.OUTER_RADIUS_M
+    """Each layer's centre (mm) and rotation vector (deg), as the shape head gives them."""
+    out = []
+    for q in st.layers:
+        r, _ = cv2.Rodrigues(rotation(q.tilt_x, q.tilt_y))
+        out.append(np.r_[q.x * 1e3, q.y * 1e3, q.z * 1e3, np.degrees(r.ravel())])
+    return out
 
 
 def test_detected_dots_are_the_lid_dots_where_they_are_projected():
     st = _tilted()
     ren = FisheyeRenderer(seed=3, noise=False, lid_layout='dense')
-    fitter = LidFitter(ren)
+    fitter = sim_fitter(ren)
     poses = _poses(st)
     lid = poses[-1]
-    truth = np.r_[lid, 0.0, 0.0, 0.0, _slope(poses)]
+    slope = (lid[2] - poses[-2][2]) * 1e-3 / 2 / pt.OUTER_RADIUS_M
     blobs = fitter.in_view(detect_dots(ren.render(st)), poses[:-1])
-    proj = fitter.project(truth)
+    proj = fitter.project(np.r_[lid[:5], 0.0, 0.0, 0.0, slope])
     near = np.linalg.norm(proj[:, None] - blobs[None], axis=2).min(1) < 1.5
     assert near.sum() >= MIN_MATCHED
     # most blobs in view are the lid's dots; the rest are short dashes of its ring, which the
@@ -80,15 +95,14 @@ def test_detected_dots_are_the_lid_dots_where_they_are_projected():
 def test_the_fit_finds_a_tilted_lid_from_a_start_off_by_mm_and_degrees(slip_m, turn_deg):
     st = _tilted(slip_m, turn_deg)
     ren = FisheyeRenderer(seed=5, lid_layout='dense')          # image noise and MJPEG on
-    fitter = LidFitter(ren)
     poses = _poses(st)
     lid = poses[-1]
-    start = lid + np.array([2.5, -2.5, 2.0, 3.0, -3.0])
-    assert tilt_between_deg(start[3:], lid[3:]) > 4.0
-    fit = fitter.fit(ren.render(st), start[:3], start[3:], poses[:-1], _slope(poses))
+    start = lid + np.array([2.5, -2.5, 2.0, 3.0, -3.0, 0.0])
+    assert tilt_error_deg(start[3:], lid[3:])[0] > 4.0
+    fit = sim_fitter(ren).fit(ren.render(st), start, poses[:-1])
     assert fit.accepted and fit.matched >= MIN_MATCHED
     assert fit.residual_px < 1.5
-    assert tilt_between_deg(fit.tilt_deg, lid[3:]) < 0.5
+    assert tilt_error_deg(fit.rotvec_deg, lid[3:])[0] < 0.5
     # the paint's slip along x trades with the centre's x; y and z stay pinned
     assert abs(fit.centre_mm[1] - lid[1]) < 1.0 and abs(fit.centre_mm[2] - lid[2]) < 1.0
 
@@ -98,17 +112,16 @@ def test_the_paper_lid_shows_too_few_dots_and_a_blank_image_none():
     ren = FisheyeRenderer(seed=5)
     poses = _poses(st)
     lid = poses[-1]
-    fit = LidFitter(ren).fit(ren.render(st), lid[:3], lid[3:], poses[:-1], _slope(poses))
+    fit = sim_fitter(ren).fit(ren.render(st), lid, poses[:-1])
     assert not fit.accepted and fit.matched < MIN_MATCHED
-    blank = LidFitter(ren).fit(np.zeros((480, 640), np.uint8), lid[:3], lid[3:], poses[:-1],
-                               _slope(poses))
+    blank = sim_fitter(ren).fit(np.zeros((480, 640), np.uint8), lid, poses[:-1])
     assert not blank.accepted and blank.matched == 0
-    assert np.array_equal(blank.tilt_deg, lid[3:])       # the start, untouched
+    assert np.array_equal(blank.rotvec_deg[:2], lid[3:5])       # the start, untouched
 
 
 def test_study_reports_per_band_and_is_reproducible():
-    a = study(seed=13, frames=300, every=60, lid_layout='dense')
-    b = study(seed=13, frames=300, every=60, lid_layout='dense')
+    a = study_sim(seed=13, frames=300, every=60, lid_layout='dense')
+    b = study_sim(seed=13, frames=300, every=60, lid_layout='dense')
     assert a.tilt_err == b.tilt_err and len(a.z_mm) == 5
     rows = a.summary((0.0, 1e6))
     assert rows[0]['frames'] == 5 and rows[1]['frames'] == 0
