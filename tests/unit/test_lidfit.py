@@ -122,7 +122,7 @@ def test_the_paper_lid_shows_too_few_dots_and_a_blank_image_none():
 def test_study_reports_per_band_and_is_reproducible():
     a = study_sim(seed=13, frames=300, every=60, lid_layout='dense')
     b = study_sim(seed=13, frames=300, every=60, lid_layout='dense')
-    assert a.tilt_err == b.tilt_err and len(a.z_mm) == 5
+    assert a.tilt_err == b.tilt_err and len(a.z_mm) == len(a.fit_s) == 5
     rows = a.summary((0.0, 1e6))
     assert rows[0]['frames'] == 5 and rows[1]['frames'] == 0
     assert 0 <= rows[0]['accepted'] <= 5

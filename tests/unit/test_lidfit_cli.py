@@ -13,6 +13,7 @@ def test_lidfit_prints_json_per_layout_and_band():
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert out['seed'] == 13 and out['min_matched'] >= 1
+    assert out['fit_median_ms'] > 0
     rows = out['bands']
     assert [(b['layout'], b['above_mm']) for b in rows] == [
         (lay, z) for lay in ('paper', 'dense') for z in (0.0, 30.0, 40.0)]

@@ -12,6 +12,7 @@ Both report per band of elongation (:meth:`StudyResult.summary`).
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,9 +37,12 @@ class StudyResult:
     centre_err: list[list[float]] = field(default_factory=list)
     matched: list[int] = field(default_factory=list)
     accepted: list[bool] = field(default_factory=list)
+    fit_s: list[float] = field(default_factory=list)
 
-    def add(self, z_mm: float, truth: np.ndarray, start: np.ndarray, fit) -> None:
-        """One frame: the lid's truth and start (centre mm, rotation vector deg) and its fit."""
+    def add(self, z_mm: float, truth: np.ndarray, start: np.ndarray, fit, fit_s: float) -> None:
+        """One frame: the lid's truth and start (centre mm, rotation vector deg), its fit and
+        the fit's wall time (s, detection included)."""
+        self.fit_s.append(float(fit_s))
         self.z_mm.append(float(z_mm))
         self.start_tilt_err.append(float(tilt_error_deg(start[3:6], truth[3:6])[0]))
         self.tilt_err.append(float(tilt_error_deg(fit.rotvec_deg, truth[3:6])[0]))
@@ -113,7 +117,9 @@ def study_sim(seed: int = 13, frames: int = 500, every: int = 10, lid_layout: st
                                      + [(lower_mm, lower_deg)] * (len(poses) - 1))]
         start = poses[-1] + noise[0]
         lower = [q + e for q, e in zip(poses[:-1], noise[1:], strict=True)]
-        out.add(poses[-1][2], poses[-1], start, fitter.fit(img, start, lower))
+        t0 = time.perf_counter()
+        fit = fitter.fit(img, start, lower)
+        out.add(poses[-1][2], poses[-1], start, fit, time.perf_counter() - t0)
         if progress is not None:
             progress(len(out.z_mm))
     return out
@@ -173,7 +179,9 @@ def study_bag(bag: str | Path, model_path: str | Path, every: int = 1,
             y = model.shape.blend_poi(y, model.to_xyz(model.predict_standardized_mm(Z)))[0]
             est = [y[layer_slice(i)] for i in range(n)]
             true_lid = truth[0][6 * (n - 1):6 * n]     # /mocap/shape: 6 numbers a layer
-            out.add(true_lid[2], true_lid, est[-1], fitter.fit(img, est[-1], est[:-1]))
+            t0 = time.perf_counter()
+            fit = fitter.fit(img, est[-1], est[:-1])
+            out.add(true_lid[2], true_lid, est[-1], fit, time.perf_counter() - t0)
             if progress is not None:
                 progress(len(out.z_mm))
     return out

@@ -118,20 +118,28 @@ def detect_dots(img: np.ndarray) -> np.ndarray:
     hi = f - bg
     mask = (hi > np.maximum(_MIN_CONTRAST_DN, _MIN_CONTRAST_REL * bg)).astype(np.uint8)
     n, lab, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    out = []
-    for k in range(1, n):
-        if not _AREA_PX[0] <= st[k, cv2.CC_STAT_AREA] <= _AREA_PX[1]:
-            continue
-        x0, y0, w, h = st[k, 0], st[k, 1], st[k, 2], st[k, 3]
-        ys, xs = np.nonzero(lab[y0:y0 + h, x0:x0 + w] == k)
-        wt = np.maximum(hi[ys + y0, xs + x0], 0.0)
-        if len(xs) < 3 or wt.sum() <= 0:
-            continue
-        ev = np.linalg.eigvalsh(np.cov(np.stack([xs, ys]), aweights=wt + 1e-6))
-        if ev[0] <= 0 or ev[1] / ev[0] > _MAX_ELONGATION:
-            continue
-        out.append(((xs * wt).sum() / wt.sum() + x0, (ys * wt).sum() / wt.sum() + y0))
-    return np.asarray(out, dtype=np.float64).reshape(-1, 2)
+    ys, xs = np.nonzero(lab)
+    if n <= 1:
+        return np.zeros((0, 2))
+    lb = lab[ys, xs]
+    # each blob's weighted moments at once: weight sum, centroid, second moments
+    w = np.maximum(hi[ys, xs], 0.0).astype(np.float64)
+
+    def total(v: np.ndarray) -> np.ndarray:
+        return np.bincount(lb, weights=v, minlength=n)
+    sw = total(w)
+    safe = np.maximum(sw, 1e-12)
+    mx, my = total(w * xs) / safe, total(w * ys) / safe
+    dx, dy = xs - mx[lb], ys - my[lb]
+    cxx, cyy, cxy = total(w * dx * dx) / safe, total(w * dy * dy) / safe, total(w * dx * dy) / safe
+    half_tr = (cxx + cyy) / 2.0
+    disc = np.sqrt(np.maximum(half_tr ** 2 - (cxx * cyy - cxy ** 2), 0.0))
+    big, small = half_tr + disc, half_tr - disc
+    area = st[:, cv2.CC_STAT_AREA]
+    ok = ((area >= max(_AREA_PX[0], 3)) & (area <= _AREA_PX[1]) & (sw > 0) & (small > 0)
+          & (big <= _MAX_ELONGATION * small))
+    ok[0] = False                                    # the background's label
+    return np.stack([mx[ok], my[ok]], axis=1)
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,8 @@ import json
 import math
 import sys
 
+import numpy as np
+
 from ..argtypes import non_negative, number
 
 BANDS_MM = (0.0, 30.0, 40.0)
@@ -70,8 +72,11 @@ def table(rows: list[dict]) -> str:
     return '\n'.join(lines)
 
 
-def _print(rows: list[dict], title: str, args: argparse.Namespace, extra: dict) -> None:
+def _print(rows: list[dict], title: str, args: argparse.Namespace, extra: dict,
+           fit_s: list[float]) -> None:
     from inflasense_estimator.lidfit import MIN_MATCHED, MIN_MATCHED_SHARE
+    ms = float(np.median(fit_s)) * 1e3 if fit_s else float('nan')
+    extra = {**extra, 'fit_median_ms': None if not math.isfinite(ms) else ms}
     if args.json:
         clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else
                       [None if not math.isfinite(x) else x for x in v] if isinstance(v, list)
@@ -84,6 +89,7 @@ def _print(rows: list[dict], title: str, args: argparse.Namespace, extra: dict) 
     print(table(rows))
     print('tilt in deg, centre in mm; "start": the start\'s tilt RMSE; "fits+start": the '
           'accepted fits, the start elsewhere')
+    print(f'fit (detection included): median {_fmt(ms, 1)} ms an image on this machine')
 
 
 def main(args: argparse.Namespace) -> int:
@@ -103,11 +109,11 @@ def main(args: argparse.Namespace) -> int:
         which = 'every image' if args.every == 1 else f'every {args.every}th image'
         _print(rows, f"lid fitted to its dots: {res.source}, {which}; start: the model's shape "
                'head', args,
-               {'bag': args.bag, 'model': args.model, 'every': args.every})
+               {'bag': args.bag, 'model': args.model, 'every': args.every}, res.fit_s)
         return 0
     layouts = ('paper', 'dense') if args.layout == 'both' else (args.layout,)
     per = len(range(0, args.frames, args.every))
-    rows = []
+    rows, fit_s = [], []
     with tqdm(total=per * len(layouts), desc='lidfit', unit='frame', file=sys.stderr,
               disable=args.no_progress) as bar:
         for lay in layouts:
@@ -116,9 +122,10 @@ def main(args: argparse.Namespace) -> int:
                             lid_layout=lay, start_mm=args.start_mm, start_deg=args.start_deg,
                             progress=lambda n, base=base: bar.update(base + n - bar.n))
             rows += [dict(layout=lay, **s) for s in res.summary(BANDS_MM)]
+            fit_s += res.fit_s
     _print(rows, f'lid fitted to its dots: lateral run, seed {args.seed}, every {args.every}th '
            f'of {args.frames} frames; start {args.start_mm:g} mm and {args.start_deg:g} deg off '
            'per axis', args,
            {'seed': args.seed, 'frames': args.frames, 'every': args.every,
-            'start_mm': args.start_mm, 'start_deg': args.start_deg})
+            'start_mm': args.start_mm, 'start_deg': args.start_deg}, fit_s)
     return 0
