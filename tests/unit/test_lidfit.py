@@ -74,6 +74,15 @@ def _poses(st):
     return out
 
 
+def test_a_colour_image_gives_the_dots_of_its_grey_one():
+    st = _tilted()
+    ren = FisheyeRenderer(seed=3, noise=False, jpeg_quality=0, lid_layout='dense')
+    grey, bgr = detect_dots(ren.render(st)), detect_dots(ren.render(st, encoding='bgr8'))
+    assert len(grey) >= MIN_MATCHED
+    near = np.linalg.norm(grey[:, None] - bgr[None], axis=2).min(1) < 0.5
+    assert near.mean() > 0.9
+
+
 def test_detected_dots_are_the_lid_dots_where_they_are_projected():
     st = _tilted()
     ren = FisheyeRenderer(seed=3, noise=False, lid_layout='dense')
@@ -125,7 +134,7 @@ def test_study_reports_per_band_and_is_reproducible():
     assert a.tilt_err == b.tilt_err and len(a.z_mm) == len(a.fit_s) == 5
     rows = a.summary((0.0, 1e6))
     assert rows[0]['frames'] == 5 and rows[1]['frames'] == 0
-    assert 0 <= rows[0]['accepted'] <= 5
+    assert rows[0]['accepted'] == sum(a.accepted)
     acc = np.asarray(a.accepted)
     fused = np.where(acc, a.tilt_err, a.start_tilt_err)
     assert rows[0]['with_start_tilt_rmse_deg'] == pytest.approx(np.sqrt(np.mean(fused ** 2)))

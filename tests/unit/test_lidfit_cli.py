@@ -23,6 +23,10 @@ def test_lidfit_prints_json_per_layout_and_band():
         # a band with no accepted fit has no fit figures (null, not NaN, in the JSON)
         if b['accepted'] == 0:
             assert b['tilt_rmse_deg'] is None and b['centre_rmse_mm'] == [None] * 3
+    # the two frames of the dense lid fit to within a degree, the paper's lid does not fit
+    dense = rows[3]
+    assert dense['accepted'] == 2 and dense['tilt_rmse_deg'] < 1.0
+    assert rows[0]['accepted'] == 0
 
 
 def test_lidfit_table_and_bad_input():
@@ -73,3 +77,6 @@ def test_lidfit_of_a_bag_refuses_what_it_cannot_use(dense_run, tmp_path):
                 timeout=60)
     assert r.returncode == 1 and 'generate.json' in r.stderr
     assert 'Traceback' not in r.stderr
+    r = run_cli('lidfit', '--bag', str(dense_run / 'test'), '--model',
+                str(dense_run / 'model.npz'), '--layout', 'paper', '--seed', '4', timeout=60)
+    assert r.returncode == 1 and '--layout, --seed: only without --bag' in r.stderr

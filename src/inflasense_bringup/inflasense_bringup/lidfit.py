@@ -35,6 +35,7 @@ class StudyResult:
     start_tilt_err: list[float] = field(default_factory=list)
     tilt_err: list[float] = field(default_factory=list)
     centre_err: list[list[float]] = field(default_factory=list)
+    start_centre_err: list[list[float]] = field(default_factory=list)
     matched: list[int] = field(default_factory=list)
     accepted: list[bool] = field(default_factory=list)
     fit_s: list[float] = field(default_factory=list)
@@ -47,17 +48,21 @@ class StudyResult:
         self.start_tilt_err.append(float(tilt_error_deg(start[3:6], truth[3:6])[0]))
         self.tilt_err.append(float(tilt_error_deg(fit.rotvec_deg, truth[3:6])[0]))
         self.centre_err.append([float(v) for v in fit.centre_mm - truth[:3]])
+        self.start_centre_err.append([float(v) for v in start[:3] - truth[:3]])
         self.matched.append(int(fit.matched))
         self.accepted.append(bool(fit.accepted))
 
     def summary(self, bands_mm: Sequence[float] = (0.0, 30.0, 40.0)) -> list[dict]:
         """Per band of elongation (lid above ``z`` mm): frames, accepted fits, their tilt RMSE
-        and median (deg) and centre RMSE per axis (mm), the start's tilt RMSE, and the tilt RMSE
-        of all frames with the accepted fits and the start elsewhere."""
+        and median (deg) and centre RMSE per axis (mm), the start's tilt RMSE and 3-D centre
+        RMSE, and the tilt and 3-D centre RMSE of all frames with the accepted fits and the
+        start elsewhere."""
         z = np.asarray(self.z_mm)
         acc = np.asarray(self.accepted, bool)
         te, t0 = np.asarray(self.tilt_err), np.asarray(self.start_tilt_err)
         ce = np.asarray(self.centre_err).reshape(-1, 3)
+        c0 = np.asarray(self.start_centre_err).reshape(-1, 3)
+        c_fused = np.where(acc[:, None], ce, c0)
 
         def rmse(v: np.ndarray) -> float:
             return float(np.sqrt(np.mean(v ** 2))) if v.size else float('nan')
@@ -70,18 +75,27 @@ class StudyResult:
                         'tilt_median_deg': float(np.median(te[a])) if a.any() else float('nan'),
                         'centre_rmse_mm': [rmse(ce[a, k]) for k in range(3)],
                         'start_tilt_rmse_deg': rmse(t0[m]),
-                        'with_start_tilt_rmse_deg': rmse(np.where(acc, te, t0)[m])})
+                        'with_start_tilt_rmse_deg': rmse(np.where(acc, te, t0)[m]),
+                        'start_centre_rmse_3d_mm': rmse(np.linalg.norm(c0[m], axis=1)),
+                        'with_start_centre_rmse_3d_mm': rmse(np.linalg.norm(c_fused[m], axis=1))})
         return out
+
+
+def fitter_for(camera: FisheyeCamera, lid_layout: str, pattern_seed: int | None = None
+               ) -> LidFitter:
+    """The fitter for the simulated actuator's lid painted as ``lid_layout``, seen by
+    ``camera``."""
+    from inflasense_sim import pattern
+    seed = pattern.PATTERN_SEED if pattern_seed is None else pattern_seed
+    dots = pattern.layer_pattern(3, 4, seed, lid_layout=lid_layout).dots_xy_m
+    return LidFitter(camera, dots, pattern.CUTOUT_RADIUS_M, pattern.OUTER_RADIUS_M)
 
 
 def sim_fitter(renderer) -> LidFitter:
     """The fitter for a simulated camera: its calibration, its turn in the seat, and the lid's
     layout it paints."""
-    from inflasense_sim import pattern
     cam = FisheyeCamera.from_camera_info(renderer.camera_info(), renderer.mount_rotation)
-    dots = pattern.layer_pattern(3, 4, renderer.pattern_seed,
-                                 lid_layout=renderer.lid_layout).dots_xy_m
-    return LidFitter(cam, dots, pattern.CUTOUT_RADIUS_M, pattern.OUTER_RADIUS_M)
+    return fitter_for(cam, renderer.lid_layout, renderer.pattern_seed)
 
 
 def _rotvec_deg(tilt_x: float, tilt_y: float) -> np.ndarray:
@@ -149,10 +163,11 @@ def study_bag(bag: str | Path, model_path: str | Path, every: int = 1,
         raise ConfigError(f'{bag}: no {META_FILE}: the lid fit needs a bag that inflasense '
                           'generate wrote (its camera and lid layout)')
     meta = json.loads(meta_file.read_text())
-    layout = meta.get('lid_layout', 'paper')
     yaw = meta.get('camera_mount_yaw_rad')
-    ren = FisheyeRenderer(lid_layout=layout, **({} if yaw is None else {'mount_yaw_rad': yaw}))
-    fitter = sim_fitter(ren)
+    if yaw is None:
+        raise ConfigError(f"{bag}: its {META_FILE} does not say how the camera is turned in "
+                          'its seat')
+    layout = meta.get('lid_layout', 'paper')
     model = PositionModel.load(model_path)
     if model.shape is None:
         raise ConfigError(f'{model_path}: the model has no shape head (train it on bags with '
@@ -163,6 +178,18 @@ def study_bag(bag: str | Path, model_path: str | Path, every: int = 1,
     n = model.shape.n_layers
     out = StudyResult(source=f'{bag} with {model_path}', lid_layout=layout)
     with BagReader(bag) as reader:
+        info = next(reader.messages(['/camera/camera_info']), None)
+        if info is None:
+            raise ConfigError(f'{bag}: no /camera/camera_info (the camera\'s calibration)')
+        info = deserialize(info.data, info.msgtype)
+        turn = FisheyeRenderer(mount_yaw_rad=float(yaw)).mount_rotation
+        try:
+            cam = FisheyeCamera.from_camera_info(
+                {'K': list(info.k), 'D': list(info.d),
+                 'distortion_model': info.distortion_model}, turn)
+        except ValueError as exc:
+            raise ConfigError(f'{bag}: /camera/camera_info: {exc}') from None
+        fitter = fitter_for(cam, layout)
         for k, m in enumerate(reader.messages(['/camera/image_raw'])):
             if k % every:
                 continue
@@ -173,10 +200,7 @@ def study_bag(bag: str | Path, model_path: str | Path, every: int = 1,
                 continue
             img = image_to_array(msg)
             vec = extract_features(img, model.S).astype(np.float32).astype(np.float64)
-            Z = model.standardize(vec[None])
-            score = None if model.guard is None else float(model.guard.score(Z)[0])
-            y, _ = model.shape.predict(Z, score)
-            y = model.shape.blend_poi(y, model.to_xyz(model.predict_standardized_mm(Z)))[0]
+            y = model.estimate(model.standardize(vec[None])).shape[0]
             est = [y[layer_slice(i)] for i in range(n)]
             true_lid = truth[0][6 * (n - 1):6 * n]     # /mocap/shape: 6 numbers a layer
             t0 = time.perf_counter()
@@ -184,7 +208,9 @@ def study_bag(bag: str | Path, model_path: str | Path, every: int = 1,
             out.add(true_lid[2], true_lid, est[-1], fit, time.perf_counter() - t0)
             if progress is not None:
                 progress(len(out.z_mm))
+    if not out.z_mm:
+        raise ConfigError(f'{bag}: no image with /mocap/shape at its stamp')
     return out
 
 
-__all__ = ['StudyResult', 'sim_fitter', 'study_bag', 'study_sim']
+__all__ = ['StudyResult', 'fitter_for', 'sim_fitter', 'study_bag', 'study_sim']

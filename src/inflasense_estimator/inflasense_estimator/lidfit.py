@@ -16,8 +16,8 @@ combinations"). This module fits them:
   wrong match explains only some of the dots it should see).
 
 Layers are given as the shape head gives them: centre (mm) and rotation vector (deg), in
-``inflasense_base``. The fit takes a few hundred ms per image as written: a study tool
-(``inflasense lidfit``), not yet a stage of the live estimator.
+``inflasense_base``. ``inflasense lidfit`` studies the fit (and prints what it takes an image);
+estimator_node does not run it.
 """
 from __future__ import annotations
 
@@ -111,7 +111,10 @@ class FisheyeCamera:
 
 
 def detect_dots(img: np.ndarray) -> np.ndarray:
-    """Centres (N, 2) (px) of the compact bright blobs of a mono8 image, intensity-weighted."""
+    """Centres (N, 2) (px) of the compact bright blobs of an 8-bit image (mono or BGR),
+    intensity-weighted."""
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     f = img.astype(np.float32)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (_ERODE_PX, _ERODE_PX))
     bg = cv2.blur(cv2.erode(img, kernel), (21, 21)).astype(np.float32)
@@ -206,9 +209,10 @@ class LidFitter:
             ok &= (t > 0) & (hit < self.cutout_r - margin_m)
         return blobs[ok]
 
-    def _coarse(self, blobs: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:
-        """The turn (deg) and image offset (px) on which most dot-blob offsets agree."""
-        best, turn, shift = -1.0, 0.0, np.zeros(2)
+    def _coarse(self, blobs: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray] | None:
+        """The turn (deg) and image offset (px) on which most dot-blob offsets agree; None
+        when no dot has a blob within the offsets searched."""
+        best, turn, shift = 0.0, 0.0, np.zeros(2)
         bins = _OFFSET_PX // _OFFSET_BIN_PX * 2
         for tr in _TURNS_DEG:
             q = p.copy()
@@ -222,7 +226,7 @@ class LidFitter:
             if hist[k] > best:
                 best, turn = float(hist[k]), float(tr)
                 shift = (np.array(k, float) + 0.5) * _OFFSET_BIN_PX - _OFFSET_PX
-        return turn, shift
+        return None if best <= 0.0 else (turn, shift)
 
     def fit(self, img: np.ndarray, lid: Sequence[float], lower: Sequence[np.ndarray]) -> LidFit:
         """Fit the lid in ``img`` from its starting pose ``lid`` (centre mm, rotation vector
@@ -238,7 +242,10 @@ class LidFitter:
         if len(blobs) < 6:
             return none
         p = p0.copy()
-        p[5], shift = self._coarse(blobs, p)
+        coarse = self._coarse(blobs, p)
+        if coarse is None:
+            return none
+        p[5], shift = coarse
         idx = bj = np.zeros(0, int)
         for gate in _GATES_PX:
             d = np.linalg.norm(self.project(p)[:, None, :] + shift - blobs[None], axis=2)

@@ -98,6 +98,19 @@ def library_versions() -> dict[str, str]:
             'opencv': cv2.__version__}
 
 
+@dataclass(frozen=True)
+class Estimate:
+    """What :meth:`PositionModel.estimate` gives for n standardized rows: the SVRs' point (n, 3)
+    (mm), the shape head's outputs and their standard deviations (n, outputs) or None, the
+    guard's score (n,) or None, and the disagreement of the two regressions (n,)."""
+
+    xyz_mm: np.ndarray
+    shape: np.ndarray | None
+    shape_sd: np.ndarray | None
+    score: np.ndarray | None
+    disagreement: np.ndarray
+
+
 class PositionModel:
     """Standardization + one SVR per axis, evaluated in numpy.
 
@@ -197,6 +210,22 @@ class PositionModel:
         for k, (sl, gamma, dual, b) in enumerate(self._slices):
             out[:, k] = np.exp(-gamma * d2[:, sl]) @ dual + b
         return out
+
+    def estimate(self, Z: np.ndarray) -> Estimate:
+        """Everything the model gives for rows already :meth:`standardize`-d (2-D), as
+        estimator_node publishes it: the SVRs' point, and with a shape head its outputs (the
+        point of interest blended with the SVRs') and their standard deviations, and with a
+        guard the score and the disagreement (NaN without a head)."""
+        xyz_mm = self.to_xyz(self.predict_standardized_mm(Z))     # NaN: no such axis
+        score = None if self.guard is None else self.guard.score(Z)
+        y = sd = None
+        disagreement = np.full(Z.shape[0], np.nan)
+        if self.shape is not None:
+            y, sd = self.shape.predict(Z, score)
+            if self.guard is not None:
+                disagreement = self.guard.disagreement(xyz_mm, y)
+            y = self.shape.blend_poi(y, xyz_mm)
+        return Estimate(xyz_mm, y, sd, score, disagreement)
 
     # -- files --------------------------------------------------------------------------------
 

@@ -138,23 +138,15 @@ class EstimatorNode(GraphNode):
         if not np.isfinite(vec).all():
             self._reject('non-finite feature values')
             return
-        Z = self.model.standardize(vec)
-        xyz_mm = self.model.to_xyz(self.model.predict_standardized_mm(Z))   # NaN: no such axis
+        est = self.model.estimate(self.model.standardize(vec))
         out = PointStamped()
         out.header = msg.header
-        out.point.x, out.point.y, out.point.z = (float(v) / 1000.0 for v in xyz_mm[0])
+        out.point.x, out.point.y, out.point.z = (float(v) / 1000.0 for v in est.xyz_mm[0])
         self._pub.publish(out)
-        if self.shape is not None or self.guard is not None:
-            score = None if self.guard is None else float(self.guard.score(Z)[0])
-            disagreement = math.nan        # no head: no check
-            if self.shape is not None:
-                y, sd = self.shape.predict(Z, score)
-                if self.guard is not None:
-                    disagreement = float(self.guard.disagreement(xyz_mm, y)[0])
-                y = self.shape.blend_poi(y, xyz_mm)
-                self._publish_shape(msg.header, y[0], sd[0])
-            if score is not None:
-                self._publish_quality(msg.header, score, disagreement)
+        if est.shape is not None:
+            self._publish_shape(msg.header, est.shape[0], est.shape_sd[0])
+        if est.score is not None:       # no head: the disagreement is NaN, no check
+            self._publish_quality(msg.header, float(est.score[0]), float(est.disagreement[0]))
         self.rate.tick()
 
     def _publish_shape(self, header: Any, y: np.ndarray, sd: np.ndarray) -> None:

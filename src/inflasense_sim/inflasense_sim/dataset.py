@@ -84,10 +84,11 @@ class GenerateSpec:
         if self.encoding not in ('mono8', 'bgr8'):
             raise GenerateError(f"encoding must be 'mono8' or 'bgr8', got {self.encoding!r}")
         parse_nuisances(self.nuisances)
-        from .pattern import LID_LAYOUTS
-        if self.lid_layout not in LID_LAYOUTS:
-            raise GenerateError(f'unknown lid layout {self.lid_layout!r} '
-                                f'(expected one of: {", ".join(LID_LAYOUTS)})')
+        from .pattern import check_lid_layout
+        try:
+            check_lid_layout(self.lid_layout)
+        except ValueError as exc:
+            raise GenerateError(str(exc)) from None
         try:
             check_fault(self.fault, self.fault_at_s)
         except FaultError as exc:

@@ -29,7 +29,8 @@ import numpy as np
 
 from ..argtypes import non_negative, number
 
-BANDS_MM = (0.0, 30.0, 40.0)
+#: the options of the simulated study, which --bag does not take (its run says all that)
+SIM_ONLY = ('layout', 'seed', 'frames', 'start_mm', 'start_deg')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -51,6 +52,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='the model whose shape head gives the start (with --bag)')
     parser.add_argument('--json', action='store_true', help='print the figures as JSON')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.set_defaults(defaults={o: parser.get_default(o) for o in SIM_ONLY})
+
+
+def _every(n: int, what: str) -> str:
+    if n == 1:
+        return f'every {what}'
+    suffix = 'th' if 10 <= n % 100 <= 20 else {1: 'st', 2: 'nd', 3: 'rd'}.get(n % 10, 'th')
+    return f'every {n}{suffix} {what}'
 
 
 def _fmt(v: float, digits: int = 2) -> str:
@@ -60,7 +69,8 @@ def _fmt(v: float, digits: int = 2) -> str:
 def table(rows: list[dict]) -> str:
     """The summaries as a text table."""
     head = (f'{"layout":<7} {"lid above":>9} {"frames":>6} {"accepted":>8} {"tilt RMSE":>9} '
-            f'{"median":>6} {"centre RMSE x / y / z":>22} {"start":>6} {"fits+start":>10}')
+            f'{"median":>6} {"centre RMSE x / y / z":>22} {"start":>6} {"fits+start":>10} '
+            f'{"3-D start":>9} {"fits+start":>10}')
     lines = [head, '-' * len(head)]
     for r in rows:
         c = ' / '.join(_fmt(v) for v in r['centre_rmse_mm'])
@@ -68,7 +78,9 @@ def table(rows: list[dict]) -> str:
                      f'{r["accepted"]:>8d} {_fmt(r["tilt_rmse_deg"]):>9} '
                      f'{_fmt(r["tilt_median_deg"]):>6} {c:>22} '
                      f'{_fmt(r["start_tilt_rmse_deg"]):>6} '
-                     f'{_fmt(r["with_start_tilt_rmse_deg"]):>10}')
+                     f'{_fmt(r["with_start_tilt_rmse_deg"]):>10} '
+                     f'{_fmt(r["start_centre_rmse_3d_mm"]):>9} '
+                     f'{_fmt(r["with_start_centre_rmse_3d_mm"]):>10}')
     return '\n'.join(lines)
 
 
@@ -84,11 +96,11 @@ def _print(rows: list[dict], title: str, args: argparse.Namespace, extra: dict,
         print(json.dumps({**extra, 'min_matched': MIN_MATCHED,
                           'min_matched_share': MIN_MATCHED_SHARE, 'bands': clean}, indent=1))
         return
-    print(f'{title}; a fit is accepted with at least {MIN_MATCHED} dots matched and '
-          f'{MIN_MATCHED_SHARE:.0%} of those in view')
+    print(f'{title}; a fit is accepted when it matches at least {MIN_MATCHED} dots and '
+          f'{MIN_MATCHED_SHARE:.0%} of the dots it puts in view')
     print(table(rows))
-    print('tilt in deg, centre in mm; "start": the start\'s tilt RMSE; "fits+start": the '
-          'accepted fits, the start elsewhere')
+    print('tilt in deg, centre in mm; "start": the start\'s tilt RMSE and, last, the 3-D RMSE of '
+          'its lid centre; "fits+start": the same with the accepted fits, the start elsewhere')
     print(f'fit (detection included): median {_fmt(ms, 1)} ms an image on this machine')
 
 
@@ -101,14 +113,17 @@ def main(args: argparse.Namespace) -> int:
     if (args.bag is None) != (args.model is None):
         raise ConfigError('--bag and --model go together')
     if args.bag is not None:
+        given = [o for o in SIM_ONLY if getattr(args, o) != args.defaults[o]]
+        if given:
+            opts = ', '.join('--' + o.replace('_', '-') for o in given)
+            raise ConfigError(f'{opts}: only without --bag (the bag is the run)')
         with tqdm(desc='lidfit', unit='frame', file=sys.stderr,
                   disable=args.no_progress) as bar:
             res = study_bag(args.bag, args.model, every=args.every,
                             progress=lambda n: bar.update(n - bar.n))
-        rows = [dict(layout=res.lid_layout, **s) for s in res.summary(BANDS_MM)]
-        which = 'every image' if args.every == 1 else f'every {args.every}th image'
-        _print(rows, f"lid fitted to its dots: {res.source}, {which}; start: the model's shape "
-               'head', args,
+        rows = [dict(layout=res.lid_layout, **s) for s in res.summary()]
+        _print(rows, f"lid fitted to its dots: {res.source}, {_every(args.every, 'image')}; "
+               "start: the model's shape head", args,
                {'bag': args.bag, 'model': args.model, 'every': args.every}, res.fit_s)
         return 0
     layouts = ('paper', 'dense') if args.layout == 'both' else (args.layout,)
@@ -121,11 +136,11 @@ def main(args: argparse.Namespace) -> int:
             res = study_sim(seed=args.seed, frames=args.frames, every=args.every,
                             lid_layout=lay, start_mm=args.start_mm, start_deg=args.start_deg,
                             progress=lambda n, base=base: bar.update(base + n - bar.n))
-            rows += [dict(layout=lay, **s) for s in res.summary(BANDS_MM)]
+            rows += [dict(layout=lay, **s) for s in res.summary()]
             fit_s += res.fit_s
-    _print(rows, f'lid fitted to its dots: lateral run, seed {args.seed}, every {args.every}th '
-           f'of {args.frames} frames; start {args.start_mm:g} mm and {args.start_deg:g} deg off '
-           'per axis', args,
+    _print(rows, f'lid fitted to its dots: lateral run, seed {args.seed}, '
+           f"{_every(args.every, 'frame')} of {args.frames}; start off by normal errors of "
+           f'{args.start_mm:g} mm and {args.start_deg:g} deg per axis (1 sigma)', args,
            {'seed': args.seed, 'frames': args.frames, 'every': args.every,
             'start_mm': args.start_mm, 'start_deg': args.start_deg}, fit_s)
     return 0
