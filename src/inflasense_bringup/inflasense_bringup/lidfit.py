@@ -7,7 +7,7 @@
   the shape head's own estimate of a model, and compares the head's lid tilt, the fit's, and
   the two together (the fit where it is accepted, the head elsewhere) with /mocap/shape.
 
-Both report per band of elongation (:meth:`StudyResult.summary`).
+Both report per band of the lid's height (:meth:`StudyResult.summary`).
 """
 from __future__ import annotations
 
@@ -53,7 +53,7 @@ class StudyResult:
         self.accepted.append(bool(fit.accepted))
 
     def summary(self, bands_mm: Sequence[float] = (0.0, 30.0, 40.0)) -> list[dict]:
-        """Per band of elongation (lid above ``z`` mm): frames, accepted fits, their tilt RMSE
+        """Per band of the lid's height (above ``z`` mm): frames, accepted fits, their tilt RMSE
         and median (deg) and centre RMSE per axis (mm), the start's tilt RMSE and 3-D centre
         RMSE, and the tilt and 3-D centre RMSE of all frames with the accepted fits and the
         start elsewhere."""

@@ -10,8 +10,8 @@ With --bag and --model: fits the images of a simulated bag (inflasense generate,
 fit's, and the two together (the fit where it is accepted, the head elsewhere) with the bag's
 /mocap/shape.
 
-Both print per band of elongation how many fits were accepted, their tilt and centre errors,
-and the tilt error of the start (docs/estimator.md, "Pattern-feature combinations").
+Both print per band of the lid's height how many fits were accepted, their tilt and centre
+errors, and the tilt error of the start (docs/estimator.md, "Pattern-feature combinations").
 
 Examples:
   inflasense lidfit
