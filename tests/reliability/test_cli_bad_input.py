@@ -65,6 +65,13 @@ def bad(tmp_path_factory) -> dict[str, Path]:
     np.savez(pickle_model, payload=np.array([object()], dtype=object))
     out['pickle_model'] = pickle_model
 
+    badgen = d / 'badgen'
+    badgen.mkdir()
+    shutil.copy(TALKER_MCAP / 'talker.mcap', badgen / 'talker.mcap')
+    shutil.copy(TALKER_MCAP / 'metadata.yaml', badgen / 'metadata.yaml')
+    (badgen / 'generate.json').write_text('{"lid_layout": ')
+    out['garbage_generate_json'] = badgen
+
     params = d / 'params.yaml'
     params.write_text('camera_node:\n  ros__parameters:\n    framerate: [1, 2\n')
     out['bad_params'] = params
@@ -177,6 +184,16 @@ CASES: list[tuple[str, list[str], list[str]]] = [
      ['/pressure/measured']),
     ('identify-static-curve-garbage', ['identify', 'static-curve', '{garbage_db3}'],
      ['garbage.db3']),
+    ('generate-unknown-lid-layout', ['generate', '-o', '{missing}', '--scenario', 'collect',
+                                     '--frames', '5', '--lid-layout', 'sparse'], ['sparse']),
+    ('lidfit-zero-every', ['lidfit', '--every', '0'], ['every']),
+    ('lidfit-bag-without-model', ['lidfit', '--bag', str(TALKER_MCAP)], ['--model']),
+    ('lidfit-bag-not-generated', ['lidfit', '--bag', '{empty_dir}', '--model',
+                                  '{garbage_model}'], ['generate.json']),
+    ('lidfit-garbage-generate-json', ['lidfit', '--bag', '{garbage_generate_json}', '--model',
+                                      '{garbage_model}'], ['generate.json']),
+    ('lidfit-sim-option-with-bag', ['lidfit', '--bag', '{empty_dir}', '--model',
+                                    '{garbage_model}', '--seed', '4'], ['--seed']),
     ('no-verb', [], ['verb']),
     ('unknown-verb', ['frobnicate'], ['frobnicate']),
 ]

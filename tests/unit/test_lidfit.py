@@ -2,6 +2,8 @@
 images, and the lid layouts it is a study of."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
@@ -138,3 +140,32 @@ def test_study_reports_per_band_and_is_reproducible():
     acc = np.asarray(a.accepted)
     fused = np.where(acc, a.tilt_err, a.start_tilt_err)
     assert rows[0]['with_start_tilt_rmse_deg'] == pytest.approx(np.sqrt(np.mean(fused ** 2)))
+
+
+def test_tracking_starts_from_the_previous_fit_and_falls_back_when_it_fails():
+    ren = FisheyeRenderer(seed=5, lid_layout='dense')
+    fitter = sim_fitter(ren)
+    first = _tilted(0.004, 2.0)
+    poses = _poses(first)
+    a = fitter.fit(ren.render(first), poses[-1] + [1.5, -1.5, 1.0, 2.0, -2.0, 0.0], poses[:-1])
+    assert a.accepted and not a.tracked and a.params is not None
+    # the next image: the lid moved on a little, the paint slipped a little more
+    st = state_for(0.066, lateral_m=(0.0105, -0.0042), tilt=np.radians([8.5, -5.5]))
+    nu = np.zeros(NUISANCE_LEN)
+    nu[3 * SHEET_FIELDS + 0], nu[3 * SHEET_FIELDS + 2] = 0.0045, np.radians(2.3)
+    st = with_nuisance(st, tuple(nu))
+    poses = _poses(st)
+    lid = poses[-1]
+    start = lid + [1.5, -1.5, 1.0, 2.0, -2.0, 0.0]
+    img = ren.render(st)
+    b = fitter.fit(img, start, poses[:-1], previous=a)
+    assert b.accepted and b.tracked
+    assert tilt_error_deg(b.rotvec_deg, lid[3:])[0] < 0.5
+    # a previous fit far from this image: tracking fails, the whole fit runs and finds it
+    wrong = replace(a, params=a.params + np.r_[0, 0, 0, 0, 0, 9.0, 12.0, 0, 0])
+    c = fitter.fit(img, start, poses[:-1], previous=wrong)
+    assert c.accepted and not c.tracked
+    assert tilt_error_deg(c.rotvec_deg, lid[3:])[0] < 0.5
+    # a previous fit that was not accepted is not tracked from
+    d = fitter.fit(img, start, poses[:-1], previous=replace(a, accepted=False))
+    assert not d.tracked

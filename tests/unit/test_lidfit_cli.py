@@ -80,3 +80,16 @@ def test_lidfit_of_a_bag_refuses_what_it_cannot_use(dense_run, tmp_path):
     r = run_cli('lidfit', '--bag', str(dense_run / 'test'), '--model',
                 str(dense_run / 'model.npz'), '--layout', 'paper', '--seed', '4', timeout=60)
     assert r.returncode == 1 and '--layout, --seed: only without --bag' in r.stderr
+
+
+def test_lidfit_of_a_bag_tracks_from_image_to_image(dense_run):
+    r = run_cli('lidfit', '--bag', str(dense_run / 'test'), '--model',
+                str(dense_run / 'model.npz'), '--every', '1', '--track', '--json',
+                '--no-progress', timeout=600)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    whole = out['bands'][0]
+    assert out['track'] is True
+    assert 1 <= whole['tracked'] <= whole['accepted'] <= whole['frames'] == 60
+    assert whole['tilt_rmse_deg'] < 1.0
+    assert whole['with_start_tilt_rmse_deg'] < whole['start_tilt_rmse_deg']

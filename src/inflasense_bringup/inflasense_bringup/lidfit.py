@@ -39,11 +39,13 @@ class StudyResult:
     matched: list[int] = field(default_factory=list)
     accepted: list[bool] = field(default_factory=list)
     fit_s: list[float] = field(default_factory=list)
+    tracked: list[bool] = field(default_factory=list)
 
     def add(self, z_mm: float, truth: np.ndarray, start: np.ndarray, fit, fit_s: float) -> None:
         """One frame: the lid's truth and start (centre mm, rotation vector deg), its fit and
         the fit's wall time (s, detection included)."""
         self.fit_s.append(float(fit_s))
+        self.tracked.append(bool(fit.tracked))
         self.z_mm.append(float(z_mm))
         self.start_tilt_err.append(float(tilt_error_deg(start[3:6], truth[3:6])[0]))
         self.tilt_err.append(float(tilt_error_deg(fit.rotvec_deg, truth[3:6])[0]))
@@ -71,6 +73,7 @@ class StudyResult:
             m = z > lo
             a = m & acc
             out.append({'above_mm': float(lo), 'frames': int(m.sum()), 'accepted': int(a.sum()),
+                        'tracked': int((m & np.asarray(self.tracked, bool)).sum()),
                         'tilt_rmse_deg': rmse(te[a]),
                         'tilt_median_deg': float(np.median(te[a])) if a.any() else float('nan'),
                         'centre_rmse_mm': [rmse(ce[a, k]) for k in range(3)],
@@ -105,13 +108,15 @@ def _rotvec_deg(tilt_x: float, tilt_y: float) -> np.ndarray:
 
 def study_sim(seed: int = 13, frames: int = 500, every: int = 10, lid_layout: str = 'dense',
               start_mm: float = 3.0, start_deg: float = 3.0, lower_mm: float = 1.0,
-              lower_deg: float = 2.0,
+              lower_deg: float = 2.0, track: bool = False,
               progress: Callable[[int], None] | None = None) -> StudyResult:
     """Fit the lid on every ``every``-th of ``frames`` frames of a lateral run (``seed``).
 
     The start is the truth moved by normal errors of ``start_mm`` per axis and ``start_deg``
     per tilt axis, the lower rings' poses the truth moved by ``lower_mm`` and ``lower_deg``
-    (drawn from a generator seeded by ``seed``). ``progress`` gets the frames fitted so far.
+    (drawn from a generator seeded by ``seed``). With ``track`` each fit starts from the
+    previous frame's where that was accepted (:meth:`LidFitter.fit`). ``progress`` gets the
+    frames fitted so far.
     """
     from inflasense_sim import pattern
     from inflasense_sim.camera_model import FisheyeRenderer
@@ -122,6 +127,7 @@ def study_sim(seed: int = 13, frames: int = 500, every: int = 10, lid_layout: st
     fitter = sim_fitter(ren)
     rng = np.random.default_rng([seed, 31])
     out = StudyResult(source=f'lateral run, seed {seed}', lid_layout=lid_layout)
+    fit = None
     for idx, st in simulate_states(GenerateSpec('lateral', frames=frames, seed=seed), every):
         img = ren.render(st, np.random.default_rng([seed, idx, 1]))
         poses = [np.r_[q.x * 1e3, q.y * 1e3, q.z * 1e3, _rotvec_deg(q.tilt_x, q.tilt_y)]
@@ -132,17 +138,18 @@ def study_sim(seed: int = 13, frames: int = 500, every: int = 10, lid_layout: st
         start = poses[-1] + noise[0]
         lower = [q + e for q, e in zip(poses[:-1], noise[1:], strict=True)]
         t0 = time.perf_counter()
-        fit = fitter.fit(img, start, lower)
+        fit = fitter.fit(img, start, lower, fit if track else None)
         out.add(poses[-1][2], poses[-1], start, fit, time.perf_counter() - t0)
         if progress is not None:
             progress(len(out.z_mm))
     return out
 
 
-def study_bag(bag: str | Path, model_path: str | Path, every: int = 1,
+def study_bag(bag: str | Path, model_path: str | Path, every: int = 1, track: bool = False,
               progress: Callable[[int], None] | None = None) -> StudyResult:
     """Fit the lid on every ``every``-th image of a simulated bag from the shape head's estimate
-    of the model at ``model_path``; the truth is the bag's /mocap/shape.
+    of the model at ``model_path``; the truth is the bag's /mocap/shape. ``track`` as in
+    :func:`study_sim`.
 
     Raises:
         ConfigError: a bag the simulator did not generate (its camera's turn and the lid's
@@ -162,7 +169,12 @@ def study_bag(bag: str | Path, model_path: str | Path, every: int = 1,
     if not meta_file.is_file():
         raise ConfigError(f'{bag}: no {META_FILE}: the lid fit needs a bag that inflasense '
                           'generate wrote (its camera and lid layout)')
-    meta = json.loads(meta_file.read_text())
+    try:
+        meta = json.loads(meta_file.read_text())
+    except ValueError as exc:
+        raise ConfigError(f'{meta_file}: not JSON ({exc})') from None
+    if not isinstance(meta, dict):
+        raise ConfigError(f'{meta_file}: not a JSON object')
     yaw = meta.get('camera_mount_yaw_rad')
     if yaw is None:
         raise ConfigError(f"{bag}: its {META_FILE} does not say how the camera is turned in "
@@ -190,6 +202,7 @@ def study_bag(bag: str | Path, model_path: str | Path, every: int = 1,
         except ValueError as exc:
             raise ConfigError(f'{bag}: /camera/camera_info: {exc}') from None
         fitter = fitter_for(cam, layout)
+        fit = None
         for k, m in enumerate(reader.messages(['/camera/image_raw'])):
             if k % every:
                 continue
@@ -204,7 +217,7 @@ def study_bag(bag: str | Path, model_path: str | Path, every: int = 1,
             est = [y[layer_slice(i)] for i in range(n)]
             true_lid = truth[0][6 * (n - 1):6 * n]     # /mocap/shape: 6 numbers a layer
             t0 = time.perf_counter()
-            fit = fitter.fit(img, est[-1], est[:-1])
+            fit = fitter.fit(img, est[-1], est[:-1], fit if track else None)
             out.add(true_lid[2], true_lid, est[-1], fit, time.perf_counter() - t0)
             if progress is not None:
                 progress(len(out.z_mm))

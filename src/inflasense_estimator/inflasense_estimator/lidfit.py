@@ -42,8 +42,9 @@ _MAX_ELONGATION = 3.0
 #: the coarse match: turns tried (deg) and the offsets' histogram (half width, bin, px)
 _TURNS_DEG = np.arange(-10.0, 10.01, 1.25)
 _OFFSET_PX, _OFFSET_BIN_PX = 64, 2
-#: gates of the refinement (px), widest first
+#: gates of the refinement (px), widest first; from the previous image's fit (tracking), fewer
 _GATES_PX = (10.0, 7.0, 5.0, 4.0, 3.0)
+_TRACK_GATES_PX = (5.0, 3.0)
 #: prior spread of the unknowns around the start: centre (mm), tilt (deg), turn (deg), slip x,
 #: y (mm; the weft slips most), the cone's slope
 PRIOR_SD = np.array([10.0, 10.0, 10.0, 20.0, 20.0, 6.0, 8.0, 3.0, 0.3])
@@ -149,14 +150,18 @@ def detect_dots(img: np.ndarray) -> np.ndarray:
 class LidFit:
     """A fitted lid: centre (mm) and tilt as a rotation vector (deg, z = 0) in
     ``inflasense_base``, matched dots, the matched dots' RMS reprojection error (px), and
-    whether it is accepted (use it only then). Where no fit ran (too few blobs or matches),
-    centre and tilt are the start's and ``matched`` is 0."""
+    whether it is accepted (use it only then), and all nine unknowns (:data:`PRIOR_SD`'s order)
+    for the next image's start. Where no fit ran (too few blobs or matches), centre and tilt are
+    the start's, ``matched`` is 0 and ``params`` None; ``tracked`` says the fit started from the
+    previous image's."""
 
     centre_mm: np.ndarray
     rotvec_deg: np.ndarray
     matched: int
     residual_px: float
     accepted: bool
+    params: np.ndarray | None = None
+    tracked: bool = False
 
 
 class LidFitter:
@@ -228,10 +233,15 @@ class LidFitter:
                 shift = (np.array(k, float) + 0.5) * _OFFSET_BIN_PX - _OFFSET_PX
         return None if best <= 0.0 else (turn, shift)
 
-    def fit(self, img: np.ndarray, lid: Sequence[float], lower: Sequence[np.ndarray]) -> LidFit:
+    def fit(self, img: np.ndarray, lid: Sequence[float], lower: Sequence[np.ndarray],
+            previous: LidFit | None = None) -> LidFit:
         """Fit the lid in ``img`` from its starting pose ``lid`` (centre mm, rotation vector
         deg) with the lower rings' poses ``lower`` (the same six numbers each, base up): what
-        is in view, and the cone's starting slope from the top ring's height."""
+        is in view, and the cone's starting slope from the top ring's height.
+
+        With the accepted fit of the previous image (``previous``), the fit starts from it and
+        the vote is skipped (tracking); when that is not accepted, the whole fit runs.
+        """
         lid = np.asarray(lid, dtype=np.float64)
         below = float(np.asarray(lower[-1])[2]) if len(lower) else 0.0
         # the rim sits half-way down the top bellow (its two sheets are alike)
@@ -241,19 +251,36 @@ class LidFitter:
         blobs = self.in_view(detect_dots(img), lower)
         if len(blobs) < 6:
             return none
-        p = p0.copy()
-        coarse = self._coarse(blobs, p)
+        if previous is not None and previous.accepted and previous.params is not None:
+            # the previous image's pose is the start; the prior stays the head's pose, with
+            # the previous paint's slip and turn and the cone's slope
+            prior = np.r_[p0[:5], previous.params[5:]]
+            out = self._refine(img, blobs, previous.params.copy(), prior, np.zeros(2),
+                               _TRACK_GATES_PX, lower)
+            if out is not None and out.accepted:
+                return LidFit(out.centre_mm, out.rotvec_deg, out.matched, out.residual_px,
+                              True, out.params, tracked=True)
+        coarse = self._coarse(blobs, p0)
         if coarse is None:
             return none
+        p = p0.copy()
         p[5], shift = coarse
+        out = self._refine(img, blobs, p, p0, shift, _GATES_PX, lower)
+        return none if out is None else out
+
+    def _refine(self, img: np.ndarray, blobs: np.ndarray, p: np.ndarray, p0: np.ndarray,
+                shift: np.ndarray, gates: Sequence[float], lower: Sequence[np.ndarray]
+                ) -> LidFit | None:
+        """Match and fit with each gate in turn from ``p`` (the prior's centre ``p0``, the
+        first match moved by ``shift`` px); None when a gate matches fewer than 5 dots."""
         idx = bj = np.zeros(0, int)
-        for gate in _GATES_PX:
+        for gate in gates:
             d = np.linalg.norm(self.project(p)[:, None, :] + shift - blobs[None], axis=2)
             d[~np.isfinite(d)] = np.inf
             j = d.argmin(1)
             ok = d[np.arange(len(d)), j] < gate
             if ok.sum() < 5:
-                return none
+                return None
             idx, bj = np.flatnonzero(ok), j[ok]
 
             def res(q: np.ndarray, idx: np.ndarray = idx, bj: np.ndarray = bj) -> np.ndarray:
@@ -268,7 +295,7 @@ class LidFitter:
                   & (proj[:, 1] >= 0) & (proj[:, 1] <= h - 1))
         expected = len(self.in_view(proj[inside], lower))
         ok = len(idx) >= max(MIN_MATCHED, MIN_MATCHED_SHARE * expected)
-        return LidFit(p[:3].copy(), np.r_[p[3:5], 0.0], len(idx), rms, ok)
+        return LidFit(p[:3].copy(), np.r_[p[3:5], 0.0], len(idx), rms, ok, p.copy())
 
 
 __all__ = ['MIN_MATCHED', 'MIN_MATCHED_SHARE', 'PRIOR_SD', 'FisheyeCamera', 'LidFit',

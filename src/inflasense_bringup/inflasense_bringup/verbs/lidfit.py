@@ -50,6 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='fit the images of this simulated bag instead (needs --model)')
     parser.add_argument('--model', default=None, metavar='FILE',
                         help='the model whose shape head gives the start (with --bag)')
+    parser.add_argument('--track', action='store_true',
+                        help="start each fit from the previous image's where that was accepted "
+                             '(skips the vote; the whole fit runs when tracking fails)')
     parser.add_argument('--json', action='store_true', help='print the figures as JSON')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
     parser.set_defaults(defaults={o: parser.get_default(o) for o in SIM_ONLY})
@@ -88,7 +91,8 @@ def _print(rows: list[dict], title: str, args: argparse.Namespace, extra: dict,
            fit_s: list[float]) -> None:
     from inflasense_estimator.lidfit import MIN_MATCHED, MIN_MATCHED_SHARE
     ms = float(np.median(fit_s)) * 1e3 if fit_s else float('nan')
-    extra = {**extra, 'fit_median_ms': None if not math.isfinite(ms) else ms}
+    extra = {**extra, 'fit_median_ms': None if not math.isfinite(ms) else ms,
+             'track': bool(args.track)}
     if args.json:
         clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else
                       [None if not math.isfinite(x) else x for x in v] if isinstance(v, list)
@@ -101,7 +105,8 @@ def _print(rows: list[dict], title: str, args: argparse.Namespace, extra: dict,
     print(table(rows))
     print('tilt in deg, centre in mm; "start": the start\'s tilt RMSE and, last, the 3-D RMSE of '
           'its lid centre; "fits+start": the same with the accepted fits, the start elsewhere')
-    print(f'fit (detection included): median {_fmt(ms, 1)} ms an image on this machine')
+    print(f'fit (detection included): median {_fmt(ms, 1)} ms an image on this machine'
+          + (f'; {rows[0]["tracked"]} of the first band\'s fits tracked' if args.track else ''))
 
 
 def main(args: argparse.Namespace) -> int:
@@ -117,10 +122,19 @@ def main(args: argparse.Namespace) -> int:
         if given:
             opts = ', '.join('--' + o.replace('_', '-') for o in given)
             raise ConfigError(f'{opts}: only without --bag (the bag is the run)')
-        with tqdm(desc='lidfit', unit='frame', file=sys.stderr,
-                  disable=args.no_progress) as bar:
-            res = study_bag(args.bag, args.model, every=args.every,
-                            progress=lambda n: bar.update(n - bar.n))
+        bars: list = []           # the bar comes with the first fit: a refused run shows none
+
+        def tick(n: int) -> None:
+            if not bars:
+                bars.append(tqdm(desc='lidfit', unit='frame', file=sys.stderr,
+                                 disable=args.no_progress))
+            bars[0].update(n - bars[0].n)
+        try:
+            res = study_bag(args.bag, args.model, every=args.every, track=args.track,
+                            progress=tick)
+        finally:
+            for b in bars:
+                b.close()
         rows = [dict(layout=res.lid_layout, **s) for s in res.summary()]
         _print(rows, f"lid fitted to its dots: {res.source}, {_every(args.every, 'image')}; "
                "start: the model's shape head", args,
@@ -135,6 +149,7 @@ def main(args: argparse.Namespace) -> int:
             base = bar.n
             res = study_sim(seed=args.seed, frames=args.frames, every=args.every,
                             lid_layout=lay, start_mm=args.start_mm, start_deg=args.start_deg,
+                            track=args.track,
                             progress=lambda n, base=base: bar.update(base + n - bar.n))
             rows += [dict(layout=lay, **s) for s in res.summary()]
             fit_s += res.fit_s
