@@ -301,19 +301,23 @@ def format_table(result: dict[str, Any]) -> str:
     return '\n'.join(lines)
 
 
+def json_safe(v: Any) -> Any:
+    """``v`` (dicts, lists, tuples, numbers, numpy scalars) with NaN and infinities as None and
+    numpy scalars as Python numbers: what strict JSON can hold."""
+    if isinstance(v, dict):
+        return {str(k): json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [json_safe(x) for x in v]
+    if isinstance(v, (float, np.floating)):
+        return float(v) if np.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    return v
+
+
 def write_json(path: str | Path, result: dict[str, Any]) -> None:
     """Write the result (NaN as null, so the file is strict JSON)."""
-    def clean(v: Any) -> Any:
-        if isinstance(v, dict):
-            return {str(k): clean(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [clean(x) for x in v]
-        if isinstance(v, (float, np.floating)):
-            return float(v) if np.isfinite(v) else None
-        if isinstance(v, np.integer):
-            return int(v)
-        return v
-    Path(path).write_text(json.dumps(clean(result), indent=2) + '\n')
+    Path(path).write_text(json.dumps(json_safe(result), indent=2) + '\n')
 
 
 def flatten_for_json(result: dict[str, Any]) -> dict[str, Any]:

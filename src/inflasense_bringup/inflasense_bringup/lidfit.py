@@ -118,11 +118,9 @@ def study_sim(seed: int = 13, frames: int = 500, every: int = 10, lid_layout: st
     previous frame's where that was accepted (:meth:`LidFitter.fit`). ``progress`` gets the
     frames fitted so far.
     """
-    from inflasense_sim import pattern
     from inflasense_sim.camera_model import FisheyeRenderer
     from inflasense_sim.dataset import GenerateSpec, simulate_states
 
-    pattern.check_lid_layout(lid_layout)
     ren = FisheyeRenderer(seed=seed, lid_layout=lid_layout)
     fitter = sim_fitter(ren)
     rng = np.random.default_rng([seed, 31])
@@ -162,7 +160,7 @@ def study_bag(bag: str | Path, model_path: str | Path, every: int = 1, track: bo
     from inflasense_estimator.model import PositionModel
     from inflasense_estimator.shape import layer_slice
     from inflasense_features.features import extract_features
-    from inflasense_sim.camera_model import FisheyeRenderer
+    from inflasense_sim.camera_model import mount_rotation
     from inflasense_sim.dataset import META_FILE
 
     meta_file = Path(bag) / META_FILE
@@ -194,11 +192,10 @@ def study_bag(bag: str | Path, model_path: str | Path, every: int = 1, track: bo
         if info is None:
             raise ConfigError(f'{bag}: no /camera/camera_info (the camera\'s calibration)')
         info = deserialize(info.data, info.msgtype)
-        turn = FisheyeRenderer(mount_yaw_rad=float(yaw)).mount_rotation
         try:
             cam = FisheyeCamera.from_camera_info(
                 {'K': list(info.k), 'D': list(info.d),
-                 'distortion_model': info.distortion_model}, turn)
+                 'distortion_model': info.distortion_model}, mount_rotation(float(yaw)))
         except ValueError as exc:
             raise ConfigError(f'{bag}: /camera/camera_info: {exc}') from None
         fitter = fitter_for(cam, layout)

@@ -122,9 +122,9 @@ def detect_dots(img: np.ndarray) -> np.ndarray:
     hi = f - bg
     mask = (hi > np.maximum(_MIN_CONTRAST_DN, _MIN_CONTRAST_REL * bg)).astype(np.uint8)
     n, lab, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    ys, xs = np.nonzero(lab)
     if n <= 1:
         return np.zeros((0, 2))
+    ys, xs = np.nonzero(lab)
     lb = lab[ys, xs]
     # each blob's weighted moments at once: weight sum, centroid, second moments
     w = np.maximum(hi[ys, xs], 0.0).astype(np.float64)

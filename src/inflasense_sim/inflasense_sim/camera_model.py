@@ -199,6 +199,13 @@ def state_for(elongation_m: float, lateral_m: Sequence[float] = (0.0, 0.0),
                     poi=poi)
 
 
+def mount_rotation(yaw_rad: float) -> np.ndarray:
+    """The rotation ``inflasense_base`` -> camera frame of a camera turned by ``yaw_rad`` in its
+    seat about the actuator axis (``MOUNT_YAW_RAD``)."""
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 def distort(theta: np.ndarray, d: Sequence[float]) -> np.ndarray:
     """Kannala-Brandt ``theta_d(theta)``."""
     t2 = theta * theta
@@ -286,9 +293,8 @@ class FisheyeRenderer:
         self.noise = bool(noise)
         self.seed = int(seed)
         self.mount_yaw = float(mount_yaw_rad)
-        cy_, sy_ = np.cos(self.mount_yaw), np.sin(self.mount_yaw)
         #: base -> camera frame of the seated camera (a turn about the axis)
-        self._R_mount = np.array([[cy_, sy_, 0.0], [-sy_, cy_, 0.0], [0.0, 0.0, 1.0]])
+        self._R_mount = mount_rotation(self.mount_yaw)
         self._rng = np.random.default_rng([self.seed, 7])
         self._texel_m = mm_per_texel * 1e-3
         (self._atlas, self._o0, self._o1,

@@ -89,16 +89,14 @@ def table(rows: list[dict]) -> str:
 
 def _print(rows: list[dict], title: str, args: argparse.Namespace, extra: dict,
            fit_s: list[float]) -> None:
+    from inflasense_analysis.evaluation import json_safe
     from inflasense_estimator.lidfit import MIN_MATCHED, MIN_MATCHED_SHARE
     ms = float(np.median(fit_s)) * 1e3 if fit_s else float('nan')
-    extra = {**extra, 'fit_median_ms': None if not math.isfinite(ms) else ms,
-             'track': bool(args.track)}
     if args.json:
-        clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else
-                      [None if not math.isfinite(x) else x for x in v] if isinstance(v, list)
-                      else v) for k, v in r.items()} for r in rows]
-        print(json.dumps({**extra, 'min_matched': MIN_MATCHED,
-                          'min_matched_share': MIN_MATCHED_SHARE, 'bands': clean}, indent=1))
+        print(json.dumps(json_safe({**extra, 'fit_median_ms': ms, 'track': bool(args.track),
+                                    'min_matched': MIN_MATCHED,
+                                    'min_matched_share': MIN_MATCHED_SHARE, 'bands': rows}),
+                         indent=1))
         return
     print(f'{title}; a fit is accepted when it matches at least {MIN_MATCHED} dots and '
           f'{MIN_MATCHED_SHARE:.0%} of the dots it puts in view')
