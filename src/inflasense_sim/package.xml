@@ -10,6 +10,7 @@
   <exec_depend>inflasense_bag</exec_depend>
   <exec_depend>inflasense_camera</exec_depend>
   <exec_depend>inflasense_common</exec_depend>
+  <exec_depend>inflasense_estimator</exec_depend>
   <exec_depend>inflasense_features</exec_depend>
   <exec_depend>inflasense_mocap_bridge</exec_depend>
   <exec_depend>inflasense_tof</exec_depend>

@@ -167,3 +167,80 @@ def test_pose_shape_and_quality_of_every_image(procs, probe, model_file):
     n_flagged = str(sum(far or apart for far, apart in kinds))
     wait_until(lambda: diag_flagged() == n_flagged, 10,
                f'the diagnostics to count {n_flagged} flagged images')
+
+
+def test_with_the_lid_fit_each_feature_vector_waits_for_its_image_or_goes_without(
+        procs, probe, model_file, tmp_path):
+    """With ``lid_pattern_file``, estimator_node joins each feature vector with its image by
+    stamp and fits the lid in it (these synthetic images have no lid dots: every fit runs, none
+    is accepted, so the head's own pose is published); a feature vector whose image never
+    comes is still estimated, without a fit, once it has waited IMAGE_WAIT_S."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseArray
+    from sensor_msgs.msg import CameraInfo, Image
+
+    from inflasense_common.images import array_to_image
+    from inflasense_common.stamps import fill_stamp
+    from inflasense_estimator.node import IMAGE_WAIT_S
+    from inflasense_features.features import features_to_blocks
+    from inflasense_sim.camera_model import FisheyeRenderer
+    from inflasense_sim.pattern import lid_pattern
+    lid = tmp_path / 'lid.yaml'
+    lid_pattern().save(lid)
+    procs.node('inflasense_features.node', '-p', 'S:=3', '-p', f'width:={W}',
+               '-p', f'height:={H}')
+    procs.node('inflasense_estimator.node', '-p', f'model_path:={model_file}',
+               '-p', f'lid_pattern_file:={lid}', '-p', 'lid_fit_period_s:=0.0')
+    probe.subscribe('/estimate/shape', PoseArray)
+    probe.subscribe('/diagnostics', DiagnosticArray)
+    pub = probe.node.create_publisher(Image, '/camera/image_raw', 10)
+    info_pub = probe.node.create_publisher(CameraInfo, '/camera/camera_info', 10)
+    feat_pub = probe.node.create_publisher(Image, '/features', 10)
+    info = CameraInfo()
+    cal = FisheyeRenderer().camera_info()
+    info.distortion_model, info.k, info.d = 'equidistant', list(cal['K']), list(cal['D'])
+    pos = position_m(np.arange(6) / 10.0 + 0.05, seed=9)
+    imgs = [render(p, H, W) for p in pos]
+
+    def shapes():
+        return {_ns(m): m for m in probe.messages('/estimate/shape')}
+
+    def answered():
+        if probe.count('/estimate/shape'):
+            return True
+        if pub.get_subscription_count():
+            info_pub.publish(info)
+            pub.publish(_image(imgs[0], 1_000_000_000))
+        return False
+    wait_until(answered, 60, 'the shape of the warm-up image', poll=0.3)
+
+    def lid_values():
+        for msg in reversed(probe.messages('/diagnostics')):
+            for st in msg.status:
+                if 'estimator_node' in st.name:
+                    return {kv.key: kv.value for kv in st.values}
+        return {}
+    def calibrated():
+        info_pub.publish(info)
+        return lid_values().get('lid_camera') == 'calibrated'
+    wait_until(calibrated, 10, 'the node to take the calibration', poll=0.2)
+    fits0 = int(lid_values()['lid_fits'])
+    stamps = [2_000_000_000 + k * 10_000_000 for k in range(len(imgs))]
+    for k, img in enumerate(imgs):
+        info_pub.publish(info)
+        pub.publish(_image(img, stamps[k]))
+    wait_until(lambda: set(stamps) <= shapes().keys(), 20, 'the shape of every image')
+    # published in stamp order, each image fitted once
+    order = [t for t in (_ns(m) for m in probe.messages('/estimate/shape')) if t in stamps]
+    assert order == stamps
+    wait_until(lambda: int(lid_values()['lid_fits']) == fits0 + len(imgs), 10,
+               f'{len(imgs)} lid fits in the diagnostics (from {fits0})')
+    assert lid_values()['lid_fits_accepted'] == '0'
+    # a feature vector with no image at all: estimated after its wait, without a fit
+    vec = extract_features(imgs[1], 3).astype(np.float32)
+    msg = array_to_image(features_to_blocks(vec, 3).astype(np.float32), '32FC1', Image())
+    fill_stamp(msg.header.stamp, 3_000_000_000)
+    feat_pub.publish(msg)
+    wait_until(lambda: 3_000_000_000 in shapes(), 4 * IMAGE_WAIT_S + 5,
+               'the shape of a feature vector without its image')
+    assert int(lid_values()['lid_fits']) == fits0 + len(imgs)

@@ -326,27 +326,33 @@ def test_a_bad_fault_is_refused_in_one_line(tmp_path):
     assert not (tmp_path / 'y').exists()
 
 
-def test_a_dense_lid_is_rendered_recorded_and_not_taken_for_the_papers(tmp_path):
+def test_the_dense_lid_is_the_default_and_the_papers_is_recorded_apart(tmp_path):
     from inflasense_common.images import image_to_array
-    from inflasense_sim.dataset import made_by_this_simulator
+    from inflasense_estimator.lidfit import LidPattern
+    from inflasense_sim.dataset import LID_PATTERN_FILE, made_by_this_simulator
+    from inflasense_sim.pattern import lid_pattern
 
     def first_image(out):
         with BagReader(out) as bag:
             m = next(bag.messages(['/camera/image_raw']))
         return image_to_array(deserialize(m.data, m.msgtype)).astype(int)
     paper, dense = tmp_path / 'paper', tmp_path / 'dense'
-    generate(paper, GenerateSpec('collect', 2, seed=4), workers=0, progress=False)
-    generate(dense, GenerateSpec('collect', 2, seed=4, lid_layout='dense'), workers=0,
+    generate(paper, GenerateSpec('collect', 2, seed=4, lid_layout='paper'), workers=0,
              progress=False)
+    generate(dense, GenerateSpec('collect', 2, seed=4), workers=0, progress=False)
     assert json.loads((dense / META_FILE).read_text())['lid_layout'] == 'dense'
     assert json.loads((paper / META_FILE).read_text())['lid_layout'] == 'paper'
     assert (np.abs(first_image(dense) - first_image(paper)) > 20).sum() > 100
-    assert made_by_this_simulator(paper) and not made_by_this_simulator(dense)
-    assert made_by_this_simulator(dense, lid_layout='dense')
+    assert made_by_this_simulator(dense) and not made_by_this_simulator(paper)
+    assert made_by_this_simulator(paper, lid_layout='paper')
+    # beside each bag, the lid's stencil as the renderer painted it
+    for out, layout in ((paper, 'paper'), (dense, 'dense')):
+        got = LidPattern.load(out / LID_PATTERN_FILE)
+        assert np.abs(got.dots_xy_m - lid_pattern(layout).dots_xy_m).max() < 1e-8
     with pytest.raises(GenerateError, match='lid layout'):
         GenerateSpec('collect', 2, lid_layout='sparse').validate()
     with pytest.raises(GenerateError, match='simulated camera'):
-        generate(tmp_path / 'x', GenerateSpec('collect', 2, lid_layout='dense'),
+        generate(tmp_path / 'x', GenerateSpec('collect', 2, lid_layout='paper'),
                  renderer_factory=StandIn, workers=0, progress=False)
     r = run_cli('generate', '-o', str(tmp_path / 'y'), '--scenario', 'collect', '--frames', '2',
                 '--lid-layout', 'sparse', timeout=60)

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from inflasense_bringup.lidfit import sim_fitter, study_sim
-from inflasense_estimator.lidfit import MIN_MATCHED, FisheyeCamera, detect_dots
+from inflasense_common.errors import ConfigError
+from inflasense_estimator.lidfit import MIN_MATCHED, FisheyeCamera, LidPattern, detect_dots
 from inflasense_estimator.shape import tilt_error_deg
 from inflasense_sim import pattern as pt
 from inflasense_sim.camera_model import FisheyeRenderer, rotation, state_for
@@ -19,8 +20,9 @@ from inflasense_sim.state import NUISANCE_LEN
 
 
 def test_the_dense_lid_is_spaced_inside_its_disc_and_leaves_the_rings_alone():
-    dense = pt.layer_pattern(3, lid_layout='dense')
-    paper = pt.layer_pattern(3)
+    dense = pt.layer_pattern(3)
+    assert np.array_equal(dense.dots_xy_m, pt.layer_pattern(3, lid_layout='dense').dots_xy_m)
+    paper = pt.layer_pattern(3, lid_layout='paper')
     assert len(dense.dots_xy_m) == pt.DENSE_LID_DOTS > len(paper.dots_xy_m)
     r = np.hypot(*dense.dots_xy_m.T)
     assert r.max() <= pt.DENSE_LID_RADIUS_M
@@ -30,7 +32,7 @@ def test_the_dense_lid_is_spaced_inside_its_disc_and_leaves_the_rings_alone():
     assert d.min() >= pt.DENSE_LID_SPACING_M - 1e-12
     for i in range(3):           # the rings are painted the same either way
         assert np.array_equal(pt.layer_pattern(i, lid_layout='dense').dots_xy_m,
-                              pt.layer_pattern(i).dots_xy_m)
+                              pt.layer_pattern(i, lid_layout='paper').dots_xy_m)
     with pytest.raises(ValueError, match='lid layout'):
         pt.layer_pattern(3, lid_layout='sparse')
     with pytest.raises(ValueError, match='lid layout'):
@@ -39,7 +41,7 @@ def test_the_dense_lid_is_spaced_inside_its_disc_and_leaves_the_rings_alone():
 
 def test_the_dense_lid_changes_only_the_lid_in_the_image():
     st = state_for(0.060)
-    a = FisheyeRenderer(noise=False, jpeg_quality=0).render(st).astype(int)
+    a = FisheyeRenderer(noise=False, jpeg_quality=0, lid_layout='paper').render(st).astype(int)
     b = FisheyeRenderer(noise=False, jpeg_quality=0, lid_layout='dense').render(st).astype(int)
     changed = np.abs(a - b) > 20
     assert changed.sum() > 500
@@ -120,7 +122,7 @@ def test_the_fit_finds_a_tilted_lid_from_a_start_off_by_mm_and_degrees(slip_m, t
 
 def test_the_paper_lid_shows_too_few_dots_and_a_blank_image_none():
     st = _tilted()
-    ren = FisheyeRenderer(seed=5)
+    ren = FisheyeRenderer(seed=5, lid_layout='paper')
     poses = _poses(st)
     lid = poses[-1]
     fit = sim_fitter(ren).fit(ren.render(st), lid, poses[:-1])
@@ -169,3 +171,79 @@ def test_tracking_starts_from_the_previous_fit_and_falls_back_when_it_fails():
     # a previous fit that was not accepted is not tracked from
     d = fitter.fit(img, start, poses[:-1], previous=replace(a, accepted=False))
     assert not d.tracked
+
+
+def test_the_numpy_projection_is_opencvs_fisheye_model_for_stacks_of_points():
+    rng = np.random.default_rng(4)
+    K = np.array([[310.0, 0.0, 321.0], [0.0, 305.0, 238.0], [0.0, 0.0, 1.0]])
+    D = np.array([0.05, -0.02, 0.004, -0.001])
+    cam = FisheyeCamera(K.ravel(), D)
+    p = rng.uniform([-0.08, -0.08, 0.002], [0.08, 0.08, 0.1], (3, 50, 3))
+    ref, _ = cv2.fisheye.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, D)
+    uv = cam.project(p)
+    assert uv.shape == (3, 50, 2)
+    assert np.abs(uv.reshape(-1, 2) - ref.reshape(-1, 2)).max() < 1e-6
+    assert np.array_equal(cam.project(p[0]), uv[0])
+
+
+def test_the_fitters_stacked_projection_is_row_by_row():
+    fitter = sim_fitter(FisheyeRenderer())
+    rng = np.random.default_rng(1)
+    P = np.r_[5.0, -3.0, 60.0, 4.0, -6.0, 2.0, 1.0, -0.5, 0.2] + rng.normal(0, 1, (4, 9))
+    idx = np.array([0, 3, 7, 20])
+    stacked = fitter.project(P, idx)
+    assert stacked.shape == (4, 4, 2)
+    for k in range(4):
+        assert np.allclose(stacked[k], fitter.project(P[k])[idx], atol=1e-9)
+
+
+def test_dots_found_in_a_region_are_the_whole_images_there():
+    st = _tilted()
+    img = FisheyeRenderer(seed=3).render(st)
+    whole = detect_dots(img)
+    roi = (200.0, 150.0, 420.0, 330.0)
+    part = detect_dots(img, roi)
+    inside = whole[(whole[:, 0] >= roi[0]) & (whole[:, 0] <= roi[2])
+                   & (whole[:, 1] >= roi[1]) & (whole[:, 1] <= roi[3])]
+    assert len(part) == len(inside) >= MIN_MATCHED
+    assert np.allclose(np.sort(part, axis=0), np.sort(inside, axis=0), atol=1e-9)
+    assert len(detect_dots(img, (700.0, 10.0, 800.0, 50.0))) == 0      # outside the image
+
+
+def test_the_lid_pattern_file_round_trips_and_bad_files_are_one_line(tmp_path):
+    pat = pt.lid_pattern()
+    assert len(pat.dots_xy_m) == pt.DENSE_LID_DOTS
+    pat.save(tmp_path / 'lid.yaml')
+    back = LidPattern.load(tmp_path / 'lid.yaml')
+    assert np.abs(back.dots_xy_m - pat.dots_xy_m).max() < 1e-8
+    assert (back.cutout_radius_m, back.sheet_radius_m) == (pt.CUTOUT_RADIUS_M, pt.OUTER_RADIUS_M)
+    text = (tmp_path / 'lid.yaml').read_text()
+    cases = {'missing.yaml': None, 'not_yaml.yaml': 'a: [1, 2\n', 'other.yaml': 'format: x\n',
+             'few.yaml': text.split('dots_xy_m:')[0] + 'dots_xy_m: [[0.0, 0.0]]\n',
+             'negative.yaml': text.replace('cutout_radius_m: 0.03', 'cutout_radius_m: -0.03'),
+             'no_dots.yaml': text.split('dots_xy_m:')[0]}
+    for name, body in cases.items():
+        if body is not None:
+            (tmp_path / name).write_text(body)
+        with pytest.raises(ConfigError) as exc:
+            LidPattern.load(tmp_path / name)
+        msg = str(exc.value)
+        assert name in msg and '\n' not in msg
+
+
+def test_the_fit_schedule_fits_once_a_period_and_carries_the_last_correction_a_while():
+    from inflasense_estimator.lidfit import FitSchedule
+    ms = 1_000_000
+    s = FitSchedule(period_s=0.1, hold_s=0.25)
+    assert s.due(0) and s.carried(0) is None             # nothing fitted yet
+    s.done(0, np.array([1.0, 0, 0, 0, 0]))
+    assert [s.due(t * ms) for t in (20, 99, 100, 140)] == [False, False, True, True]
+    assert s.carried(40 * ms)[0] == 1.0 and s.carried(250 * ms)[0] == 1.0
+    assert s.carried(251 * ms) is None and s.carried(-1) is None
+    s.done(100 * ms, None)                               # not accepted: the old one still holds
+    assert not s.due(150 * ms) and s.due(200 * ms) and s.carried(200 * ms)[0] == 1.0
+    s.done(200 * ms, np.array([3.0, 0, 0, 0, 0]))
+    assert s.carried(420 * ms)[0] == 3.0
+    every = FitSchedule(period_s=0.0, hold_s=0.0)
+    every.done(5, None)
+    assert every.due(5) and every.due(6) and every.carried(5) is None

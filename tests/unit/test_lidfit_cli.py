@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 from conftest import run_cli
 
@@ -93,3 +94,58 @@ def test_lidfit_of_a_bag_tracks_from_image_to_image(dense_run):
     assert 1 <= whole['tracked'] <= whole['accepted'] <= whole['frames'] == 60
     assert whole['tilt_rmse_deg'] < 1.0
     assert whole['with_start_tilt_rmse_deg'] < whole['start_tilt_rmse_deg']
+
+
+def _head_alone(bag, model_path):
+    """The shape head's lid tilt RMSE (deg) and lid centre 3-D RMSE (mm) on every image of
+    ``bag``, computed here as estimator_node computes the head's estimate."""
+    from inflasense_bag.bagio import BagReader, deserialize
+    from inflasense_common.images import image_to_array
+    from inflasense_common.stamps import to_ns
+    from inflasense_estimator.dataset import interpolate_truth, read_shape
+    from inflasense_estimator.model import PositionModel
+    from inflasense_estimator.shape import layer_slice, tilt_error_deg
+    from inflasense_features.features import extract_features
+    model = PositionModel.load(model_path)
+    t_true, truth = read_shape(bag)[:2]
+    n = model.shape.n_layers
+    lid, true_lid = layer_slice(n - 1), slice(6 * (n - 1), 6 * n)   # /mocap/shape: 6 a layer
+    tilt, centre = [], []
+    with BagReader(bag) as reader:
+        for m in reader.messages(['/camera/image_raw']):
+            msg = deserialize(m.data, m.msgtype)
+            true, ok = interpolate_truth(t_true, truth, np.array([to_ns(msg.header.stamp)]))
+            vec = extract_features(image_to_array(msg), model.S).astype(np.float32)
+            y = model.estimate(model.standardize(vec.astype(np.float64)[None])).shape[0]
+            assert ok[0]
+            tilt.append(tilt_error_deg(y[lid][3:], true[0][true_lid][3:])[0])
+            centre.append(np.linalg.norm(y[lid][:3] - true[0][true_lid][:3]))
+    return float(np.sqrt(np.mean(np.square(tilt)))), float(np.sqrt(np.mean(np.square(centre))))
+
+
+def test_evaluate_with_the_lid_pattern_fits_the_lid_in_the_node_graph(dense_run, tmp_path):
+    """The replay through features_node and estimator_node (processes) with the lid fit: every
+    frame estimated, the lid's tilt and centre better than the shape head's alone, the point of
+    interest the head's."""
+    out = tmp_path / 'fit.json'
+    r = run_cli('evaluate', str(dense_run / 'test'), '--model', str(dense_run / 'model.npz'),
+                '--json', str(out), '--lid-pattern', str(dense_run / 'test' / 'lid_pattern.yaml'),
+                timeout=600)
+    assert r.returncode == 0, r.stderr
+    fit = json.loads(out.read_text())
+    assert fit['estimated'] == fit['frames'] == 60
+    assert fit['lid_pattern'].endswith('lid_pattern.yaml')
+    head_tilt, head_centre = _head_alone(dense_run / 'test', dense_run / 'model.npz')
+    assert fit['pose']['tilt_rmse_deg'] < 0.8 * head_tilt
+    assert fit['shape']['rmse_mm'][-1] < head_centre
+
+
+def test_evaluate_refuses_a_bad_lid_pattern_in_one_line(dense_run, tmp_path):
+    (tmp_path / 'lid.yaml').write_text('format: something else\n')
+    r = run_cli('evaluate', str(dense_run / 'test'), '--model', str(dense_run / 'model.npz'),
+                '--lid-pattern', str(tmp_path / 'lid.yaml'), timeout=120)
+    assert r.returncode != 0 and 'not a lid pattern file' in r.stderr
+    assert 'Traceback' not in r.stderr and 'waiting for' not in r.stderr
+    r = run_cli('evaluate', str(dense_run / 'test'), '--lid-pattern',
+                str(dense_run / 'test' / 'lid_pattern.yaml'), timeout=120)
+    assert r.returncode != 0 and '--lid-pattern goes with --model' in r.stderr

@@ -171,8 +171,11 @@ def test_train_with_calibration_gives_the_shape_head_and_the_guard(tmp_path, sha
     assert m.shape is not None and m.guard is not None
     iv = rep.shape_cv['intervals']
     assert iv['calibration_samples'] > 0 and len(iv['q90_calibration']) == 27
-    assert np.allclose(m.shape.q90, np.maximum(np.maximum(iv['q90_oof'],
-                                                          iv['q90_calibration']), 1e-3))
+    assert np.allclose(m.shape.q90, np.maximum(iv['q90_calibration'], 1e-3))
+    assert iv['source'] == 'calibration runs' and len(iv['q90_oof']) == 27
+    # the error moments the lid fit's update uses: the calibration run's
+    assert m.shape.error_cov.shape == (27, 27)
+    assert np.array_equal(m.shape.error_cov, m.shape.error_cov.T)
     assert 'shape head and guard' in rep.text()
     # the calibration run also sets the SVRs' weights in the pose's point of interest
     assert m.shape.poi_blend.tolist() == rep.shape_cv['poi_blend']['weights']

@@ -100,12 +100,14 @@ def bag_image_messages(bag: Path, limit: int = 200) -> list[Any]:
 
 
 def graph_benchmark(model: Path, bag: Path, *, fps: float = 100.0, seconds: float = 20.0,
-                    warmup_s: float = 2.0,
+                    warmup_s: float = 2.0, lid_pattern: Path | None = None,
                     progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Stream images at ``fps`` through real features/estimator processes; measure the result.
 
     The images are the /camera/image_raw messages of ``bag`` (:func:`bag_image_messages`),
-    played in a loop and restamped as they are sent.
+    played in a loop and restamped as they are sent. With ``lid_pattern`` estimator_node fits
+    the lid (its ``lid_pattern_file``, its default period), and the bag's first
+    /camera/camera_info goes with each image.
 
     Returns:
         ``{'fps_target', 'fps', 'sent', 'estimated', 'dropped', 'latency_ms': {p50, p99, max},
@@ -127,6 +129,14 @@ def graph_benchmark(model: Path, bag: Path, *, fps: float = 100.0, seconds: floa
         'estimator_node': [sys.executable, '-m', 'inflasense_estimator.node', '--ros-args',
                            '-r', '__node:=estimator_node', '-p', f'model_path:={model}'],
     }
+    info = None
+    if lid_pattern is not None:
+        nodes['estimator_node'] += ['-p', f'lid_pattern_file:={Path(lid_pattern).resolve()}']
+        with BagReader(bag) as reader:
+            first = next(reader.messages(['/camera/camera_info']), None)
+        if first is None:
+            raise MissingTopicError(f'{bag}: no /camera/camera_info for the lid fit')
+        info = deserialize(first.data, first.msgtype)
     procs = {n: subprocess.Popen(a, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                  text=True, start_new_session=True,
                                  preexec_fn=pdeathsig_preexec()) for n, a in nodes.items()}
@@ -151,6 +161,11 @@ def graph_benchmark(model: Path, bag: Path, *, fps: float = 100.0, seconds: floa
 
     from sensor_msgs.msg import Image
     pub = node.create_publisher(Image, '/camera/image_raw', qos('/camera/image_raw'))
+    info_pub = None
+    if info is not None:
+        from sensor_msgs.msg import CameraInfo
+        info_pub = node.create_publisher(CameraInfo, '/camera/camera_info',
+                                         qos('/camera/camera_info'))
     node.create_subscription(PointStamped, '/estimate/position', on_estimate,
                              qos('/estimate/position'))
     # a model with the shape head also publishes the pose (and the shape and the quality) of
@@ -202,6 +217,9 @@ def graph_benchmark(model: Path, bag: Path, *, fps: float = 100.0, seconds: floa
                 if i >= n_warm:
                     sent_at[now] = time.perf_counter()
                     measured_keys.append(now)
+            if info_pub is not None:
+                fill_stamp(info.header.stamp, now)
+                info_pub.publish(info)
             pub.publish(m)
         t_sent = time.perf_counter() - t_meas
         deadline = time.monotonic() + 5

@@ -72,8 +72,11 @@ def side_by_side(ev: dict[str, Any], model_meta: dict[str, Any] | None = None,
                  f'{meta.get("pairs", "n/a")} / {ev.get("frames", "n/a")}'))
     rows.append(('training time, 3 SVRs (s)', '~30 (S=4, i7-8550U)',
                  f'{_f(meta.get("fit_s"), "{:.1f}")} (S={meta.get("S", "?")}, 2 cores)'))
-    rows.append(('estimates per second (replay)', '40 (xyz), 50 (z only)',
-                 _f(ev.get('rate_hz'), '{:.1f}')))
+    # with the lid fit in every replayed image the replay waits for it; the live rate with
+    # the fit is the benchmark's (graph_lid)
+    rows.append(('estimates per second (replay' + (', with the lid fit)'
+                                                   if ev.get('lid_pattern') else ')'),
+                 '40 (xyz), 50 (z only)', _f(ev.get('rate_hz'), '{:.1f}')))
     lat = ev.get('latency_ms') or {}
     rows.append(('latency image -> estimate p50 / p99 (ms)', 'n/a',
                  f'{_f(lat.get("p50"))} / {_f(lat.get("p99"))}'))

@@ -37,6 +37,8 @@ from inflasense_common.ros_env import ros_env
 from inflasense_common.stamps import cdr_header_stamp_ns, fill_stamp, to_ns
 from inflasense_estimator.dataset import IMAGE_TOPIC
 
+INFO_TOPIC = '/camera/camera_info'
+
 WARMUP_STAMP_NS = 1          # 1 ns after the epoch: no recorded image has it
 
 
@@ -139,7 +141,8 @@ def node_argv(module: str, *params: str) -> list[str]:
 
 def replay(bag_path: str | Path, model_path: str | Path, S: int, *, rate: float = 1.0,
            start_timeout_s: float = 60.0, tail_timeout_s: float = 10.0,
-           max_in_flight: int = 5, log=None) -> ReplayResult:
+           max_in_flight: int = 5, lid_pattern: str | Path | None = None,
+           log=None) -> ReplayResult:
     """Play the bag's images into features_node -> estimator_node; collect the estimates.
 
     Args:
@@ -154,6 +157,9 @@ def replay(bag_path: str | Path, model_path: str | Path, S: int, *, rate: float 
             machine a burst would overwrite frames in their queues; waiting keeps every frame
             and delays the schedule instead, and the latency is still measured from the
             actual publish time.
+        lid_pattern: the lid's dots for estimator_node's lid fit (its ``lid_pattern_file``);
+            the bag's /camera/camera_info is then played with its images (the fit needs the
+            calibration and every image, so a fit slower than the images delays the schedule).
 
     Raises:
         ReplayError: a node exited (its last line is in the message) or did not answer.
@@ -166,11 +172,13 @@ def replay(bag_path: str | Path, model_path: str | Path, S: int, *, rate: float 
 
 
     say = log or (lambda _m: None)
+    est_params = [f'model_path:={Path(model_path).resolve()}']
+    if lid_pattern is not None:
+        est_params.append(f'lid_pattern_file:={Path(lid_pattern).resolve()}')
     procs = [
         _NodeProc('features_node', node_argv('inflasense_features.node', f'S:={S}',
                                              'width:=0', 'height:=0')),
-        _NodeProc('estimator_node', node_argv('inflasense_estimator.node',
-                                              f'model_path:={Path(model_path).resolve()}')),
+        _NodeProc('estimator_node', node_argv('inflasense_estimator.node', *est_params)),
     ]
     ctx = rclpy.Context()
     # Ctrl-C must raise here (and the finally stop the nodes), not just shut the context down
@@ -188,6 +196,8 @@ def replay(bag_path: str | Path, model_path: str | Path, S: int, *, rate: float 
                                                                 msg.point.z)))
 
     pub = node.create_publisher(Image, IMAGE_TOPIC, qos(IMAGE_TOPIC))
+    info_pub = (node.create_publisher(message_class(TOPICS[INFO_TOPIC].type), INFO_TOPIC,
+                                      qos(INFO_TOPIC)) if lid_pattern is not None else None)
     node.create_subscription(PointStamped, '/estimate/position', on_estimate,
                              qos('/estimate/position'))
     extra: dict[str, dict[int, np.ndarray]] = {k: {} for k in EXTRA_TOPICS}
@@ -210,6 +220,13 @@ def replay(bag_path: str | Path, model_path: str | Path, S: int, *, rate: float 
     outputs: dict[str, str] = {}
     try:
         with BagReader(bag_path) as bag:
+            info_bytes = None
+            if info_pub is not None:
+                info = next(bag.messages([INFO_TOPIC]), None)
+                if info is None:
+                    raise MissingTopicError(f'{bag_path}: no {INFO_TOPIC}: the lid fit needs '
+                                            "the camera's calibration")
+                info_bytes = info.data
             frames = ((m.data, m.msgtype) for m in bag.messages([IMAGE_TOPIC]))
             first = next(frames, None)
             if first is None:
@@ -226,6 +243,8 @@ def replay(bag_path: str | Path, model_path: str | Path, S: int, *, rate: float 
                 if time.monotonic() > deadline:
                     raise ReplayError(f'the nodes did not answer within {start_timeout_s:.0f} s')
                 if pub.get_subscription_count() > 0 and time.monotonic() >= next_warm:
+                    if info_pub is not None:
+                        info_pub.publish(info_bytes)
                     pub.publish(warm_bytes)
                     next_warm = time.monotonic() + 0.5
                 time.sleep(0.01)
@@ -251,6 +270,8 @@ def replay(bag_path: str | Path, model_path: str | Path, S: int, *, rate: float 
                     time.sleep(0.001)
                 sent[stamp] = time.monotonic_ns()
                 stamps.append(stamp)
+                if info_pub is not None:
+                    info_pub.publish(info_bytes)   # the calibration: the first one recorded
                 pub.publish(data)
 
             for data, msgtype in _chain(first, frames):

@@ -11,10 +11,10 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 
-def _graph_pose_rate(b: dict) -> float | None:
-    """Poses per second of the graph benchmark (images sent per second x the share with a pose);
+def _graph_pose_rate(b: dict, section: str = 'graph') -> float | None:
+    """Poses per second of a graph benchmark (images sent per second x the share with a pose);
     None for a model without the shape head."""
-    fps, sent, poses = (_get(b, 'sections', 'graph', k) for k in ('fps', 'sent', 'poses'))
+    fps, sent, poses = (_get(b, 'sections', section, k) for k in ('fps', 'sent', 'poses'))
     if not (fps and sent and poses):
         return None
     return fps * poses / sent
@@ -94,6 +94,11 @@ SPEED_TARGETS: list[SpeedTarget] = [
                 lambda b: _get(b, 'graph', 'dropped'), '0', lambda v: v == 0),
     SpeedTarget('graph poses per second', 'graph: /estimate/pose (shape head, intervals, guard) '
                 'per second', lambda b: _graph_pose_rate(b), '>= 40', lambda v: v >= 40),
+    SpeedTarget('graph + lid fit poses per second', 'graph with the lid fit '
+                '(estimator_node, 50 Hz images, a fit every 0.1 s): /estimate/pose per second',
+                lambda b: _graph_pose_rate(b, 'graph_lid'), '>= 40', lambda v: v >= 40),
+    SpeedTarget('graph + lid fit latency p50 (ms)', 'graph with the lid fit: latency p50 (ms)',
+                lambda b: _get(b, 'sections', 'graph_lid', 'latency_ms', 'p50'), '', None),
     SpeedTarget('graph latency p50 (ms)', 'graph: latency image -> estimate p50 (ms)',
                 lambda b: _get(b, 'graph', 'latency_ms', 'p50'), '<= 5', lambda v: v <= 5),
     SpeedTarget('graph latency p99 (ms)', 'graph: latency p99 (ms)',

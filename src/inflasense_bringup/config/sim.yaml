@@ -25,6 +25,10 @@ estimator_node:
     # repository root for scripts/demo). Pass -p estimator_node.model_path:=FILE for another.
     # A missing file stops the launch with one line naming it.
     model_path: bags/reproduce/model.npz
+    # The lid's stencil for the lid fit (docs/estimator.md): the lid_pattern.yaml beside a
+    # generated bag (scripts/reproduce copies its training run's next to the model, and
+    # scripts/demo passes it as -p estimator_node.lid_pattern_file:=FILE). Empty: no fit.
+    lid_pattern_file: ''
 
 tof_node:
   ros__parameters:

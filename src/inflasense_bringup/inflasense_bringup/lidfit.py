@@ -90,8 +90,7 @@ def fitter_for(camera: FisheyeCamera, lid_layout: str, pattern_seed: int | None 
     ``camera``."""
     from inflasense_sim import pattern
     seed = pattern.PATTERN_SEED if pattern_seed is None else pattern_seed
-    dots = pattern.layer_pattern(3, 4, seed, lid_layout=lid_layout).dots_xy_m
-    return LidFitter(camera, dots, pattern.CUTOUT_RADIUS_M, pattern.OUTER_RADIUS_M)
+    return pattern.lid_pattern(lid_layout, seed).fitter(camera)
 
 
 def sim_fitter(renderer) -> LidFitter:

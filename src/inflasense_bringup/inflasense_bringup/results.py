@@ -354,7 +354,9 @@ def replay_section(ev: dict[str, Any]) -> list[str]:
          f'{_num(tof.get("z_rmse_mm"))} / {_num(tof.get("z_rmse_mm_undisturbed"))} / '
          f'{_num(tof.get("z_rmse_mm_disturbed"))}'],
         ['ToF samples, invalid', f'{tof.get("samples", "n/a")}, {tof.get("invalid", "n/a")}'],
-        ['estimates per second during the replay', _num(ev.get('rate_hz'), '{:.1f}')],
+        ['estimates per second during the replay' + (' (with the lid fit)'
+                                                      if ev.get('lid_pattern') else ''),
+         _num(ev.get('rate_hz'), '{:.1f}')],
         ['latency image -> estimate p50 / p99 / max (ms)',
          f'{_num(lat.get("p50"))} / {_num(lat.get("p99"))} / {_num(lat.get("max"))}'],
     ]

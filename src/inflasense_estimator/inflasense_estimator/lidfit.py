@@ -16,17 +16,23 @@ combinations"). This module fits them:
   wrong match explains only some of the dots it should see).
 
 Layers are given as the shape head gives them: centre (mm) and rotation vector (deg), in
-``inflasense_base``. ``inflasense lidfit`` studies the fit (and prints what it takes an image);
-estimator_node does not run it.
+``inflasense_base``. :class:`LidPattern` is the stencil's file (``lid_pattern.yaml``, which
+``inflasense generate`` writes beside every bag); given one, estimator_node fits the lid in every
+image (:mod:`inflasense_estimator.node`). ``inflasense lidfit`` studies the fit and prints what
+it takes an image.
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
 from scipy.optimize import least_squares
+
+from inflasense_common.errors import ConfigError
 
 #: fewest matched dots of an accepted fit, and the least share of the dots that the fitted
 #: pose puts in view
@@ -39,15 +45,22 @@ _MIN_CONTRAST_DN = 10.0
 _MIN_CONTRAST_REL = 0.45
 _AREA_PX = (4, 3000)
 _MAX_ELONGATION = 3.0
+#: a crop's margin around its region (px): the erosion's and the blur's reach, and a dot's
+_CROP_PAD_PX = _ERODE_PX // 2 + 10 + 16
 #: the coarse match: turns tried (deg) and the offsets' histogram (half width, bin, px)
 _TURNS_DEG = np.arange(-10.0, 10.01, 1.25)
 _OFFSET_PX, _OFFSET_BIN_PX = 64, 2
 #: gates of the refinement (px), widest first; from the previous image's fit (tracking), fewer
 _GATES_PX = (10.0, 7.0, 5.0, 4.0, 3.0)
 _TRACK_GATES_PX = (5.0, 3.0)
+#: evaluations of one gate's least squares: a good match converges well within them, a wrong
+#: one (that will not be accepted) stops there
+_MAX_NFEV = 20
 #: prior spread of the unknowns around the start: centre (mm), tilt (deg), turn (deg), slip x,
 #: y (mm; the weft slips most), the cone's slope
 PRIOR_SD = np.array([10.0, 10.0, 10.0, 20.0, 20.0, 6.0, 8.0, 3.0, 0.3])
+#: relative step of the fit's forward differences (scipy's '2-point' default)
+_FD_STEP = float(np.sqrt(np.finfo(np.float64).eps))
 
 
 def rotvec_matrix(r_deg: Sequence[float]) -> np.ndarray:
@@ -60,6 +73,18 @@ def matrix_rotvec(R: np.ndarray) -> np.ndarray:
     """The rotation vector (deg) of a 3 x 3 rotation."""
     r, _ = cv2.Rodrigues(np.asarray(R, dtype=np.float64).reshape(3, 3))
     return np.degrees(r.ravel())
+
+
+def _tilt_matrices(rx_deg: np.ndarray, ry_deg: np.ndarray) -> np.ndarray:
+    """(M, 3, 3) rotations of the rotation vectors (rx, ry, 0) (deg), Rodrigues' formula."""
+    r = np.radians(np.stack([rx_deg, ry_deg, np.zeros_like(rx_deg)], axis=-1))
+    th = np.linalg.norm(r, axis=-1)
+    k = r / np.where(th > 1e-12, th, 1.0)[:, None]
+    Kx = np.zeros((len(r), 3, 3))
+    Kx[:, 0, 2], Kx[:, 1, 2] = k[:, 1], -k[:, 0]
+    Kx[:, 2, 0], Kx[:, 2, 1] = -k[:, 1], k[:, 0]
+    s, c = np.sin(th)[:, None, None], np.cos(th)[:, None, None]
+    return np.eye(3) + s * Kx + (1.0 - c) * (Kx @ Kx)
 
 
 class FisheyeCamera:
@@ -92,14 +117,27 @@ class FisheyeCamera:
         return cls(k, d, base_to_camera)
 
     def project(self, points_m: np.ndarray) -> np.ndarray:
-        """Pixels (N, 2) of points (N, 3) in ``inflasense_base`` (m); NaN behind the lens."""
-        p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3) @ self.R.T
-        out = np.full((len(p), 2), np.nan)
-        ok = p[:, 2] > 1e-6
-        if ok.any():
-            uv, _ = cv2.fisheye.projectPoints(p[ok].reshape(-1, 1, 3), np.zeros(3), np.zeros(3),
-                                              self.K, self.D)
-            out[ok] = uv.reshape(-1, 2)
+        """Pixels (..., 2) of points (..., 3) in ``inflasense_base`` (m); NaN behind the lens.
+
+        The equidistant model as ``cv2.fisheye.projectPoints`` has it, in numpy, so that many
+        point sets (a fit's Jacobian) are projected in one call."""
+        p = np.asarray(points_m, dtype=np.float64) @ self.R.T
+        z = p[..., 2]
+        front = z > 1e-6
+        zs = np.where(front, z, 1.0)
+        a, b = p[..., 0] / zs, p[..., 1] / zs
+        r = np.hypot(a, b)
+        th = np.arctan(r)
+        th2 = th * th
+        k1, k2, k3, k4 = self.D
+        thd = th * (1.0 + th2 * (k1 + th2 * (k2 + th2 * (k3 + th2 * k4))))
+        scale = np.where(r > 1e-12, thd / np.maximum(r, 1e-12), 1.0)
+        xd, yd = a * scale, b * scale
+        K = self.K
+        u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
+        v = K[1, 1] * yd + K[1, 2]
+        out = np.stack([u, v], axis=-1)
+        out[~front] = np.nan
         return out
 
     def rays(self, uv: np.ndarray) -> np.ndarray:
@@ -111,20 +149,39 @@ class FisheyeCamera:
         return ray @ self.R
 
 
-def detect_dots(img: np.ndarray) -> np.ndarray:
+def detect_dots(img: np.ndarray, roi: Sequence[float] | None = None) -> np.ndarray:
     """Centres (N, 2) (px) of the compact bright blobs of an 8-bit image (mono or BGR),
-    intensity-weighted."""
+    intensity-weighted; with ``roi`` (u0, v0, u1, v1 px), only those inside it, found in a
+    crop around it wide enough that they are the same as in the whole image."""
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    if roi is None:
+        return _detect(img)
+    h, w = img.shape
+    u0, v0, u1, v1 = (float(v) for v in roi)
+    if not (u1 > u0 and v1 > v0 and u1 > 0 and v1 > 0 and u0 < w and v0 < h):
+        return np.zeros((0, 2))
+    x0, y0 = max(int(u0) - _CROP_PAD_PX, 0), max(int(v0) - _CROP_PAD_PX, 0)
+    x1, y1 = min(int(u1) + 1 + _CROP_PAD_PX, w), min(int(v1) + 1 + _CROP_PAD_PX, h)
+    c = _detect(img[y0:y1, x0:x1]) + np.array([x0, y0], dtype=np.float64)
+    keep = (c[:, 0] >= u0) & (c[:, 0] <= u1) & (c[:, 1] >= v0) & (c[:, 1] <= v1)
+    return c[keep]
+
+
+def _detect(img: np.ndarray) -> np.ndarray:
     f = img.astype(np.float32)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (_ERODE_PX, _ERODE_PX))
     bg = cv2.blur(cv2.erode(img, kernel), (21, 21)).astype(np.float32)
     hi = f - bg
     mask = (hi > np.maximum(_MIN_CONTRAST_DN, _MIN_CONTRAST_REL * bg)).astype(np.uint8)
     n, lab, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    if n <= 1:
+    area = st[:, cv2.CC_STAT_AREA]
+    sized = (area >= max(_AREA_PX[0], 3)) & (area <= _AREA_PX[1])
+    sized[0] = False                                 # the background's label
+    if not sized.any():
         return np.zeros((0, 2))
-    ys, xs = np.nonzero(lab)
+    # the moments of the blobs of a dot's size only (a glare's large blob costs nothing)
+    ys, xs = np.nonzero(sized[lab])
     lb = lab[ys, xs]
     # each blob's weighted moments at once: weight sum, centroid, second moments
     w = np.maximum(hi[ys, xs], 0.0).astype(np.float64)
@@ -139,11 +196,75 @@ def detect_dots(img: np.ndarray) -> np.ndarray:
     half_tr = (cxx + cyy) / 2.0
     disc = np.sqrt(np.maximum(half_tr ** 2 - (cxx * cyy - cxy ** 2), 0.0))
     big, small = half_tr + disc, half_tr - disc
-    area = st[:, cv2.CC_STAT_AREA]
-    ok = ((area >= max(_AREA_PX[0], 3)) & (area <= _AREA_PX[1]) & (sw > 0) & (small > 0)
-          & (big <= _MAX_ELONGATION * small))
-    ok[0] = False                                    # the background's label
+    ok = sized & (sw > 0) & (small > 0) & (big <= _MAX_ELONGATION * small)
     return np.stack([mx[ok], my[ok]], axis=1)
+
+
+#: the first line's format name of a lid pattern file
+LID_PATTERN_FORMAT = 'inflasense_lid_pattern_v1'
+
+
+@dataclass(frozen=True)
+class LidPattern:
+    """The lid's painted dots as the stencil lays them on the flat sheet (m, the lid's frame:
+    x, y along the base's when the lid is level and unturned), with the radius of the lower
+    rings' cut-outs and the sheet's from the lid's centre to its rim (m)."""
+
+    dots_xy_m: np.ndarray
+    cutout_radius_m: float
+    sheet_radius_m: float
+    dot_diameter_m: float
+    description: str = ''
+
+    def fitter(self, camera: FisheyeCamera) -> LidFitter:
+        """The fitter of this lid seen by ``camera``."""
+        return LidFitter(camera, self.dots_xy_m, self.cutout_radius_m, self.sheet_radius_m)
+
+    def save(self, path: str | Path) -> None:
+        """Write it as YAML (plain lists, metres)."""
+        import yaml
+        doc = {'format': LID_PATTERN_FORMAT, 'description': self.description,
+               'cutout_radius_m': float(self.cutout_radius_m),
+               'sheet_radius_m': float(self.sheet_radius_m),
+               'dot_diameter_m': float(self.dot_diameter_m),
+               'dots_xy_m': [[round(float(x), 9), round(float(y), 9)]
+                             for x, y in np.asarray(self.dots_xy_m).reshape(-1, 2)]}
+        head = "# the lid's painted dots (inflasense_estimator.lidfit.LidPattern)\n"
+        Path(path).write_text(head + yaml.safe_dump(doc, sort_keys=False,
+                                                    default_flow_style=None))
+
+    @classmethod
+    def load(cls, path: str | Path) -> LidPattern:
+        """Read a file :meth:`save` wrote (or one measured on the rig, in the same form).
+
+        Raises:
+            ConfigError: a missing or unreadable file, another format, or bad values (one line
+                naming the file and what is wrong).
+        """
+        import yaml
+        try:
+            doc = yaml.safe_load(Path(path).read_text())
+        except OSError as exc:
+            raise ConfigError(f'{path}: cannot read the lid pattern ({exc.strerror})') from None
+        except yaml.YAMLError as exc:
+            raise ConfigError(f'{path}: not YAML ({str(exc).splitlines()[0]})') from None
+        if not isinstance(doc, dict) or doc.get('format') != LID_PATTERN_FORMAT:
+            raise ConfigError(f'{path}: not a lid pattern file (format {LID_PATTERN_FORMAT!r} '
+                              'expected)')
+        try:
+            dots = np.asarray(doc['dots_xy_m'], dtype=np.float64)
+            radii = [float(doc[k]) for k in ('cutout_radius_m', 'sheet_radius_m',
+                                             'dot_diameter_m')]
+        except KeyError as exc:
+            raise ConfigError(f'{path}: no {exc.args[0]}') from None
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f'{path}: a value is not a number ({exc})') from None
+        if dots.ndim != 2 or dots.shape[1] != 2 or len(dots) < MIN_MATCHED:
+            raise ConfigError(f'{path}: dots_xy_m must be a list of at least {MIN_MATCHED} '
+                              f'[x, y] pairs, got shape {dots.shape}')
+        if not (np.isfinite(dots).all() and all(math.isfinite(r) and r > 0 for r in radii)):
+            raise ConfigError(f'{path}: the dots and radii must be finite, the radii > 0')
+        return cls(dots, *radii, description=str(doc.get('description', '')))
 
 
 @dataclass(frozen=True)
@@ -182,19 +303,25 @@ class LidFitter:
         self.cutout_r = float(cutout_radius_m)
         self.slant = float(sheet_radius_m)
 
-    def project(self, p: np.ndarray) -> np.ndarray:
-        """Pixels (N, 2) of the lid's dots for the unknowns ``p`` (see :data:`PRIOR_SD`)."""
-        x, y, z, rx, ry, turn, sx, sy, sin_a = p
+    def project(self, p: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
+        """Pixels (N, 2) of the lid's dots (those of ``idx``, or all) for the unknowns ``p``
+        (see :data:`PRIOR_SD`); for a stack of unknowns (M, 9), (M, N, 2)."""
+        p = np.asarray(p, dtype=np.float64)
+        P = p.reshape(-1, 9)
+        x, y, z, rx, ry, turn, sx, sy, sin_a = (P[:, k, None] for k in range(9))
+        dots = self.dots if idx is None else self.dots[idx]
         c, s = np.cos(np.radians(turn)), np.sin(np.radians(turn))
-        f = self.dots - np.array([sx, sy]) * 1e-3
-        f = np.stack([c * f[:, 0] + s * f[:, 1], -s * f[:, 0] + c * f[:, 1]], axis=1)
-        sin_a = float(np.clip(sin_a, 0.0, 0.95))
+        fx, fy = dots[None, :, 0] - sx * 1e-3, dots[None, :, 1] - sy * 1e-3
+        fx, fy = c * fx + s * fy, -s * fx + c * fy
+        sin_a = np.clip(sin_a, 0.0, 0.95)
         cos_a = np.sqrt(1.0 - sin_a * sin_a)
         # the flat sheet on the cone: the slant distance from the centre is kept
-        local = np.stack([f[:, 0] * cos_a, f[:, 1] * cos_a, -np.hypot(f[:, 0], f[:, 1]) * sin_a],
-                         axis=1)
-        R = rotvec_matrix((rx, ry, 0.0))
-        return self.camera.project(np.array([x, y, z]) * 1e-3 + local @ R.T)
+        local = np.stack([fx * cos_a, fy * cos_a, -np.hypot(fx, fy) * sin_a], axis=-1)
+        R = _tilt_matrices(P[:, 3], P[:, 4])
+        world = (np.einsum('mnj,mij->mni', local, R)
+                 + np.stack([x, y, z], axis=-1) * 1e-3)
+        out = self.camera.project(world)
+        return out[0] if p.ndim == 1 else out
 
     def in_view(self, blobs: np.ndarray, lower: Sequence[np.ndarray],
                 margin_m: float = 0.001) -> np.ndarray:
@@ -214,19 +341,30 @@ class LidFitter:
             ok &= (t > 0) & (hit < self.cutout_r - margin_m)
         return blobs[ok]
 
+    def _blobs(self, img: np.ndarray, p: np.ndarray, margin_px: float,
+               lower: Sequence[np.ndarray]) -> np.ndarray:
+        """The blobs in view within ``margin_px`` of the dots' projection for ``p`` (the
+        unknowns) grown to a box."""
+        proj = self.project(p)
+        proj = proj[np.isfinite(proj).all(1)]
+        if len(proj) == 0:
+            return np.zeros((0, 2))
+        lo, hi = proj.min(0) - margin_px, proj.max(0) + margin_px
+        return self.in_view(detect_dots(img, (lo[0], lo[1], hi[0], hi[1])), lower)
+
     def _coarse(self, blobs: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray] | None:
         """The turn (deg) and image offset (px) on which most dot-blob offsets agree; None
         when no dot has a blob within the offsets searched."""
         best, turn, shift = 0.0, 0.0, np.zeros(2)
         bins = _OFFSET_PX // _OFFSET_BIN_PX * 2
-        for tr in _TURNS_DEG:
-            q = p.copy()
-            q[5] = tr
-            off = (blobs[None] - self.project(q)[:, None]).reshape(-1, 2)
+        stack = np.repeat(p[None], len(_TURNS_DEG), axis=0)
+        stack[:, 5] = _TURNS_DEG
+        for tr, proj in zip(_TURNS_DEG, self.project(stack), strict=True):
+            off = (blobs[None] - proj[:, None]).reshape(-1, 2)
             off = off[np.isfinite(off).all(1) & (np.abs(off) < _OFFSET_PX).all(1)]
-            hist, _, _ = np.histogram2d(off[:, 0], off[:, 1], bins=bins,
-                                        range=[[-_OFFSET_PX, _OFFSET_PX]] * 2)
-            hist = cv2.GaussianBlur(hist.astype(np.float32), (0, 0), 0.8)
+            k2 = np.minimum(((off + _OFFSET_PX) // _OFFSET_BIN_PX).astype(np.intp), bins - 1)
+            hist = np.bincount(k2[:, 0] * bins + k2[:, 1], minlength=bins * bins)
+            hist = cv2.GaussianBlur(hist.reshape(bins, bins).astype(np.float32), (0, 0), 0.8)
             k = np.unravel_index(int(hist.argmax()), hist.shape)
             if hist[k] > best:
                 best, turn = float(hist[k]), float(tr)
@@ -248,18 +386,21 @@ class LidFitter:
         sin_a = float(np.clip((lid[2] - below) * 1e-3 / 2.0 / self.slant, 0.0, 0.9))
         p0 = np.r_[lid[:3], lid[3:5], 0.0, 0.0, 0.0, sin_a]
         none = LidFit(lid[:3].copy(), np.r_[lid[3:5], 0.0], 0, float('nan'), False)
-        blobs = self.in_view(detect_dots(img), lower)
-        if len(blobs) < 6:
-            return none
         if previous is not None and previous.accepted and previous.params is not None:
             # the previous image's pose is the start; the prior stays the head's pose, with
             # the previous paint's slip and turn and the cone's slope
+            blobs = self._blobs(img, previous.params, _TRACK_GATES_PX[0] + 2.0, lower)
             prior = np.r_[p0[:5], previous.params[5:]]
-            out = self._refine(img, blobs, previous.params.copy(), prior, np.zeros(2),
-                               _TRACK_GATES_PX, lower)
+            out = (None if len(blobs) < 6 else
+                   self._refine(img, blobs, previous.params.copy(), prior, np.zeros(2),
+                                _TRACK_GATES_PX, lower))
             if out is not None and out.accepted:
                 return LidFit(out.centre_mm, out.rotvec_deg, out.matched, out.residual_px,
                               True, out.params, tracked=True)
+        # the vote may move the projection by up to its offsets, the first gate beyond that
+        blobs = self._blobs(img, p0, _OFFSET_PX + _GATES_PX[0], lower)
+        if len(blobs) < 6:
+            return none
         coarse = self._coarse(blobs, p0)
         if coarse is None:
             return none
@@ -282,11 +423,23 @@ class LidFitter:
             if ok.sum() < 5:
                 return None
             idx, bj = np.flatnonzero(ok), j[ok]
+            target = blobs[bj]
 
-            def res(q: np.ndarray, idx: np.ndarray = idx, bj: np.ndarray = bj) -> np.ndarray:
-                r = (self.project(q)[idx] - blobs[bj]).ravel()
+            def res(q: np.ndarray, idx: np.ndarray = idx, target: np.ndarray = target
+                    ) -> np.ndarray:
+                r = (self.project(q, idx) - target).ravel()
                 return np.r_[np.nan_to_num(r, nan=1e3), (q - p0) / PRIOR_SD]
-            p = least_squares(res, p, loss='soft_l1', f_scale=1.5).x
+
+            def jac(q: np.ndarray, idx: np.ndarray = idx, target: np.ndarray = target
+                    ) -> np.ndarray:
+                # forward differences (scipy's '2-point' steps), all nine in one projection
+                h = _FD_STEP * np.maximum(1.0, np.abs(q))
+                stack = np.vstack([q, q + np.diag(h)])
+                px = np.nan_to_num(self.project(stack, idx) - target, nan=1e3).reshape(10, -1)
+                J = ((px[1:] - px[0]) / h[:, None]).T
+                return np.vstack([J, np.diag(1.0 / PRIOR_SD)])
+            p = least_squares(res, p, jac=jac, loss='soft_l1', f_scale=1.5,
+                              max_nfev=_MAX_NFEV).x
             shift = np.zeros(2)
         proj = self.project(p)
         rms = float(np.sqrt(np.mean((proj[idx] - blobs[bj]) ** 2)))
@@ -298,5 +451,41 @@ class LidFitter:
         return LidFit(p[:3].copy(), np.r_[p[3:5], 0.0], len(idx), rms, ok, p.copy())
 
 
-__all__ = ['MIN_MATCHED', 'MIN_MATCHED_SHARE', 'PRIOR_SD', 'FisheyeCamera', 'LidFit',
-           'LidFitter', 'detect_dots', 'matrix_rotvec', 'rotvec_matrix']
+class FitSchedule:
+    """When to fit the lid, by the images' stamps, and how long a fit's correction lasts.
+
+    A fit is due once ``period_s`` of stamp time has passed since the last one. Between fits,
+    the last accepted fit's correction of the head (its innovation) is carried to the images up
+    to ``hold_s`` after it. Every decision is on the stamps, so a run on sim time is
+    deterministic.
+    """
+
+    def __init__(self, period_s: float, hold_s: float) -> None:
+        self.period_ns = int(round(period_s * 1e9))
+        self.hold_ns = int(round(hold_s * 1e9))
+        self._next_ns: int | None = None
+        self._accepted_ns: int | None = None
+        self.correction: np.ndarray | None = None
+
+    def due(self, stamp_ns: int) -> bool:
+        """Whether the image stamped ``stamp_ns`` is to be fitted."""
+        return self._next_ns is None or stamp_ns >= self._next_ns
+
+    def done(self, stamp_ns: int, correction: np.ndarray | None) -> None:
+        """The fit of the image ``stamp_ns`` ran: ``correction`` is the accepted fit's
+        measurement minus the head's estimate of it (None: not accepted)."""
+        if correction is not None:
+            self._accepted_ns = stamp_ns
+            self.correction = np.asarray(correction, dtype=np.float64)
+        self._next_ns = stamp_ns + self.period_ns
+
+    def carried(self, stamp_ns: int) -> np.ndarray | None:
+        """The last accepted fit's correction, for an image not fitted, while it holds."""
+        if self._accepted_ns is None or not 0 <= stamp_ns - self._accepted_ns <= self.hold_ns:
+            return None
+        return self.correction
+
+
+__all__ = ['LID_PATTERN_FORMAT', 'MIN_MATCHED', 'MIN_MATCHED_SHARE', 'PRIOR_SD', 'FisheyeCamera',
+           'FitSchedule', 'LidFit', 'LidFitter', 'LidPattern', 'detect_dots', 'matrix_rotvec',
+           'rotvec_matrix']

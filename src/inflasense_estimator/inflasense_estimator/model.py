@@ -13,9 +13,11 @@ learned arrays, so a model file is data only:
 - Format version 2 adds, optionally, the shape head (``shape_*`` arrays, ``meta.shape``) and the
   guard (``guard_reference``, ``meta.guard``); version 3 the weights of the SVRs in the shape
   head's point of interest (``shape_poi_blend``); version 4 the guard's disagreement check
-  (``meta.guard.disagree_scale``, ``disagree_threshold``). Version 1 files (the SVRs only),
-  version 2 files (the weights 0: the head's own point) and version 3 files (no disagreement
-  check) are still read; a file of a newer version is refused.
+  (``meta.guard.disagree_scale``, ``disagree_threshold``); version 5, optionally, the second
+  moments of the head's held-out errors (``shape_error_cov``, which the lid fit's update
+  uses). Version 1 files (the SVRs only), version 2 files (the weights 0: the head's own
+  point), version 3 files (no disagreement check) and version 4 files (no error covariance)
+  are still read; a file of a newer version is refused.
 
 Loading checks every field (shapes, finite values, versions, S) and raises :class:`ModelError`
 with a one-line message naming the file.
@@ -40,9 +42,9 @@ from inflasense_features.features import FEATURE_VERSION, n_features
 from .shape import Guard, ShapeHead, guard_from_arrays, head_from_arrays
 
 MODEL_FORMAT = 'inflasense-svr'
-MODEL_FORMAT_VERSION = 4
+MODEL_FORMAT_VERSION = 5
 #: versions this build reads
-READABLE_VERSIONS = (1, 2, 3, 4)
+READABLE_VERSIONS = (1, 2, 3, 4, 5)
 AXES = ('x', 'y', 'z')
 
 
@@ -349,7 +351,8 @@ def _from_arrays(path: Path, arrays: dict[str, np.ndarray], S: int | None) -> Po
     if version >= 2 and meta.get('shape') is not None:
         if not isinstance(meta['shape'], dict):
             raise fail('bad shape metadata')
-        shape = head_from_arrays(arrays, meta['shape'], nf, fail, with_blend=version >= 3)
+        shape = head_from_arrays(arrays, meta['shape'], nf, fail, with_blend=version >= 3,
+                                 with_cov=version >= 5)
     if version >= 2 and meta.get('guard') is not None:
         if not isinstance(meta['guard'], dict):
             raise fail('bad guard metadata')

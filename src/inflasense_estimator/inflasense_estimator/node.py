@@ -16,10 +16,23 @@ feature vector also gives, with the same header:
   score above the threshold, or the SVRs' point and the shape head's further apart than the
   model's disagreement threshold); values ``score``, ``threshold``, ``flagged`` and, with a
   model of format version 4 or later, ``disagreement`` and ``disagreement_threshold``.
+
+With ``lid_pattern_file`` (the lid's painted dots, :class:`.lidfit.LidPattern`) the node also
+takes /camera/image_raw and /camera/camera_info, joins each feature vector with its image by
+stamp, and fits the lid's dots in the image from the shape head's estimate
+(:class:`.lidfit.LidFitter`, tracking from the last accepted fit), once every
+``lid_fit_period_s`` of image time; the images between get the last accepted fit's correction
+while it holds (``lid_fit_hold_s``, :class:`.lidfit.FitSchedule`). An accepted fit (with the
+standard deviations ``lid_fit_sd_mm`` and ``lid_fit_sd_deg``) updates every layer of the
+head's estimate (:meth:`.shape.ShapeHead.condition_on_lid`): /estimate/shape, the lid's
+orientation on /estimate/pose and its rotation variances are the updated ones;
+/estimate/position, the point of interest and the guard are unchanged.
 """
 from __future__ import annotations
 
 import math
+import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,11 +43,13 @@ from geometry_msgs.msg import (
     PoseArray,
     PoseWithCovarianceStamped,
 )
-from sensor_msgs.msg import Image
+from rclpy.clock import Clock, ClockType
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, Image
 
 from inflasense_common.contract import qos
 from inflasense_common.diagnostics import Diagnostics, RateCounter, stream_status
-from inflasense_common.errors import InflasenseError
+from inflasense_common.errors import ConfigError, InflasenseError
 from inflasense_common.graph_node import GraphNode
 from inflasense_common.images import image_to_array
 from inflasense_common.lockstep import LockstepReporter
@@ -44,11 +59,16 @@ from inflasense_common.params import check, declare_config
 from inflasense_common.stamps import to_ns
 from inflasense_features.features import blocks_to_features
 
+from .lidfit import FisheyeCamera, FitSchedule, LidFit, LidPattern
 from .model import PositionModel
 from .shape import layer_slice, rotvec_deg_to_quat
 
 #: sim time: how far the plant may run ahead of the last message handled (s, 5 frames at 50 Hz)
 LOCKSTEP_LEAD_S = 0.1
+#: with the lid fit: images kept for their feature vectors (the chain's depth), and how long
+#: (wall s) a feature vector waits for its image before it is handled without the fit
+IMAGE_BUFFER = 100
+IMAGE_WAIT_S = 0.5
 
 @dataclass(frozen=True)
 class EstimatorConfig:
@@ -63,8 +83,35 @@ class EstimatorConfig:
         'description': "the guard's threshold on the quality score (0: the one learned in "
                        'training, stored in the model file)'})
 
+    lid_pattern_file: str = field(default='', metadata={
+        'description': "the lid's painted dots (lid_pattern.yaml: `inflasense generate` writes "
+                       'it beside each bag; on the rig, the stencil measured): the lid is fitted '
+                       "to them (see lid_fit_period_s); empty: the shape head's lid alone"})
+    lid_fit_sd_mm: tuple[float, ...] = field(default=(1.5, 0.5, 0.25), metadata={
+        'description': "an accepted lid fit's standard deviation of the lid's centre x, y, z "
+                       '(mm)'})
+    lid_fit_sd_deg: tuple[float, ...] = field(default=(0.25, 0.5), metadata={
+        'description': "an accepted lid fit's standard deviation of the lid's tilt, rotation x "
+                       'and y (deg)'})
+    lid_fit_period_s: float = field(default=0.1, metadata={
+        'description': 'the least time (image stamps) from one lid fit to the next; the images '
+                       "between get the last accepted fit's correction (0: fit every image)"})
+    lid_fit_hold_s: float = field(default=0.3, metadata={
+        'description': "how long (image stamps) an accepted fit's correction is carried to the "
+                       'images not fitted'})
+    lid_fit_track: bool = field(default=True, metadata={
+        'description': "start each lid fit from the last accepted one (false: from the shape "
+                       "head's estimate every time)"})
+
     def validate(self) -> None:
         check(bool(self.model_path), 'model_path', 'the path of a model file', self.model_path)
+        for name in ('lid_fit_period_s', 'lid_fit_hold_s'):
+            v = getattr(self, name)
+            check(math.isfinite(v) and 0.0 <= v <= 10.0, name, 'in [0, 10] s', v)
+        for name, n in (('lid_fit_sd_mm', 3), ('lid_fit_sd_deg', 2)):
+            v = getattr(self, name)
+            check(len(v) == n and all(math.isfinite(x) and x > 0.0 for x in v), name,
+                  f'{n} values > 0', list(v))
         check(self.axes in ('xyz', 'z'), 'axes', "'xyz' or 'z'", self.axes)
         check(math.isfinite(self.guard_threshold) and self.guard_threshold >= 0.0,
               'guard_threshold', '>= 0 (0: the model\'s own)', self.guard_threshold)
@@ -101,13 +148,40 @@ class EstimatorNode(GraphNode):
         if self.guard is not None:
             self._quality_pub = self.create_publisher(DiagnosticArray, '/estimate/quality',
                                                       qos('/estimate/quality'))
+        self._lid = None
+        if self.cfg.lid_pattern_file:
+            if self.shape is None:
+                raise ConfigError(f'lid_pattern_file: the lid fit starts from the shape head, '
+                                  f'and {self.cfg.model_path} has none')
+            self._lid = LidPattern.load(self.cfg.lid_pattern_file)
+            self._lid_sd = np.r_[self.cfg.lid_fit_sd_mm, self.cfg.lid_fit_sd_deg]
+            self._fitter = None
+            self._camera_key: tuple = ()
+            self._last_fit: LidFit | None = None
+            self._schedule = FitSchedule(self.cfg.lid_fit_period_s, self.cfg.lid_fit_hold_s)
+            self.lid_carried = 0
+            self.lid_fits = self.lid_accepted = self.lid_tracked = 0
+            self.lid_fit_ms = math.nan
+            self._images: OrderedDict[int, Image] = OrderedDict()
+            self._waiting: OrderedDict[int, tuple[float, Image]] = OrderedDict()
+            # the image subscription first: when both are ready, the image is taken first
+            self.create_subscription(
+                Image, '/camera/image_raw', self._on_image,
+                QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=IMAGE_BUFFER,
+                           reliability=ReliabilityPolicy.RELIABLE))
+            self.create_subscription(CameraInfo, '/camera/camera_info', self._on_camera_info,
+                                     qos('/camera/camera_info'))
+            self.create_timer(IMAGE_WAIT_S / 2, self._flush_waiting,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.create_subscription(Image, '/features', self._on_features, qos('/features'))
         # lockstep: the plant may run this far ahead of the last message handled
         self.lockstep = LockstepReporter(self, state_lead_s=LOCKSTEP_LEAD_S)
         self.lockstep.join()
         self._diag = Diagnostics(self, self._status)
         extra = ''.join([', shape and pose' if self.shape is not None else '',
-                         f', guard at {self.threshold:.3g}' if self.guard is not None else ''])
+                         f', guard at {self.threshold:.3g}' if self.guard is not None else '',
+                         f', lid fit to {len(self._lid.dots_xy_m)} dots'
+                         if self._lid is not None else ''])
         self.get_logger().info(f'estimator_node ready: {self.cfg.model_path} '
                                f'(S={self.model.S}, axes {self.model.axis_names}{extra})')
 
@@ -118,12 +192,104 @@ class EstimatorNode(GraphNode):
                                 throttle_duration_sec=5.0)
 
     def _on_features(self, msg: Image) -> None:
-        try:
-            self._handle(msg)
-        finally:
-            self.lockstep.done(to_ns(msg.header.stamp))
+        stamp = to_ns(msg.header.stamp)
+        if self._lid is not None:
+            image = self._images.pop(stamp, None)
+            newest = next(reversed(self._images), None)
+            if image is None and not (newest is not None and newest > stamp):
+                # its image may still come (a later one means it will not)
+                self._waiting[stamp] = (time.monotonic(), msg)
+                return
+            self._handle_done(msg, stamp, image)
+            return
+        self._handle_done(msg, stamp, None)
 
-    def _handle(self, msg: Image) -> None:
+    def _handle_done(self, msg: Image, stamp: int, image: Image | None) -> None:
+        try:
+            self._handle(msg, image)
+        finally:
+            self.lockstep.done(stamp)
+
+    def _on_image(self, msg: Image) -> None:
+        stamp = to_ns(msg.header.stamp)
+        # feature vectors waiting for this image, and those whose image did not come
+        while self._waiting and next(iter(self._waiting)) <= stamp:
+            t, (_w, fmsg) = self._waiting.popitem(last=False)
+            self._handle_done(fmsg, t, msg if t == stamp else None)
+            if t == stamp:
+                return
+        self._images[stamp] = msg
+        while len(self._images) > IMAGE_BUFFER:
+            self._images.popitem(last=False)
+
+    def _flush_waiting(self) -> None:
+        """Feature vectors whose image has not come within IMAGE_WAIT_S: without the fit."""
+        now = time.monotonic()
+        while self._waiting and now - next(iter(self._waiting.values()))[0] > IMAGE_WAIT_S:
+            t, (_w, fmsg) = self._waiting.popitem(last=False)
+            self._handle_done(fmsg, t, None)
+
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        key = (msg.distortion_model, tuple(msg.k), tuple(msg.d))
+        if key == self._camera_key:
+            return
+        self._camera_key = key
+        try:
+            cam = FisheyeCamera.from_camera_info({'K': list(msg.k), 'D': list(msg.d),
+                                                  'distortion_model': msg.distortion_model})
+        except ValueError as exc:
+            self._fitter = None
+            self.last_error = f'/camera/camera_info: {exc}; no lid fit'
+            self.get_logger().error(self.last_error)
+            return
+        self._fitter = self._lid.fitter(cam)
+        self._last_fit = None
+
+    def _with_lid_fit(self, stamp: int, image: Image | None, y: np.ndarray, sd: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """The head's outputs updated by the lid fit of this image when one is due, else by
+        the last accepted fit's correction while it holds."""
+        lid = layer_slice(self._n_layers - 1).start + np.arange(5)
+        correction = None
+        if image is not None and self._fitter is not None and self._schedule.due(stamp):
+            fit = self._fit_lid(image, y)
+            if fit is not None:
+                correction = np.r_[fit.centre_mm, fit.rotvec_deg[:2]] - y[lid]
+            self._schedule.done(stamp, correction)
+        else:
+            correction = self._schedule.carried(stamp)
+            self.lid_carried += correction is not None
+        if correction is None:
+            return y, sd
+        return self.shape.condition_on_lid(y, sd, y[lid] + correction, self._lid_sd)
+
+    def _fit_lid(self, image: Image, y: np.ndarray) -> LidFit | None:
+        """The lid fitted in ``image`` from the head's output row ``y``; None when no fit ran or
+        it was not accepted."""
+        if self._fitter is None:
+            return None
+        try:
+            img = image_to_array(image)
+        except InflasenseError as exc:
+            self._reject_image(str(exc))
+            return None
+        n = self._n_layers
+        layers = [y[layer_slice(i)] for i in range(n)]
+        t0 = time.perf_counter()
+        fit = self._fitter.fit(img, layers[-1], layers[:-1],
+                               self._last_fit if self.cfg.lid_fit_track else None)
+        self.lid_fit_ms = (time.perf_counter() - t0) * 1e3
+        self.lid_fits += 1
+        self.lid_accepted += fit.accepted
+        self.lid_tracked += fit.tracked
+        self._last_fit = fit if fit.accepted else None
+        return fit if fit.accepted else None
+
+    def _reject_image(self, why: str) -> None:
+        self.last_error = f'/camera/image_raw: {why}; no lid fit for it'
+        self.get_logger().error(self.last_error, throttle_duration_sec=5.0)
+
+    def _handle(self, msg: Image, image: Image | None = None) -> None:
         if msg.encoding != '32FC1':
             self._reject(f'encoding {msg.encoding!r}, expected 32FC1')
             return
@@ -144,7 +310,10 @@ class EstimatorNode(GraphNode):
         out.point.x, out.point.y, out.point.z = (float(v) / 1000.0 for v in est.xyz_mm[0])
         self._pub.publish(out)
         if est.shape is not None:
-            self._publish_shape(msg.header, est.shape[0], est.shape_sd[0])
+            y, sd = est.shape[0], est.shape_sd[0]
+            if self._lid is not None:
+                y, sd = self._with_lid_fit(to_ns(msg.header.stamp), image, y, sd)
+            self._publish_shape(msg.header, y, sd)
         if est.score is not None:       # no head: the disagreement is NaN, no check
             self._publish_quality(msg.header, float(est.score[0]), float(est.disagreement[0]))
         self.rate.tick()
@@ -187,6 +356,12 @@ class EstimatorNode(GraphNode):
             if self.guard.disagree_scale is not None:
                 extra['disagreement'] = f'{self.last_disagreement:.4g}'
                 extra['disagreement_threshold'] = f'{self.guard.disagree_threshold:.4g}'
+        if self._lid is not None:
+            extra.update(lid_fits=self.lid_fits, lid_fits_accepted=self.lid_accepted,
+                         lid_fits_tracked=self.lid_tracked, lid_fits_carried=self.lid_carried,
+                         lid_fit_ms=f'{self.lid_fit_ms:.1f}',
+                         lid_camera='calibrated' if self._fitter is not None
+                         else 'no /camera/camera_info yet')
         level, text, values = stream_status(self.rate, self.rejected, self.last_error,
                                             model=self.cfg.model_path, axes=self.cfg.axes,
                                             shape=self.shape is not None, **extra)

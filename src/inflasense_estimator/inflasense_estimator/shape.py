@@ -15,10 +15,10 @@ Three parts of a model file besides the paper's SVRs (:mod:`inflasense_estimator
   ten ordinary images keep the plain width) and ``q`` is the
   conformal quantile of ``|error| / s`` on held-out data: out-of-fold errors of the training run
   (cut into contiguous blocks of time, each predicted by a head fitted on the others: a block is
-  a stretch of the run the fit never saw, as a new run is) and, when given, the errors on
-  calibration runs of other sessions (:func:`calibrate`); the larger of the two quantiles is
-  kept. The published standard deviation is ``q s(x) / 1.645``, the sigma of a normal whose
-  central 90 % interval is that one.
+  a stretch of the run the fit never saw, as a new run is) or, when given, the errors on
+  calibration runs of other sessions (:func:`calibrate`), which then set it. The published
+  standard deviation is ``q s(x) / 1.645``, the sigma of a normal whose central 90 % interval
+  is that one.
 - :class:`Guard`: the image's distance from the training data, the mean Euclidean distance of
   its whitened features (the standardized features rotated onto the training data's principal
   axes and scaled to unit variance along each, so that a change along a direction the
@@ -126,6 +126,9 @@ class ShapeHead:
     #: per axis x, y, z, the weight of the SVRs' point of interest in the published one
     #: (:meth:`blend_poi`; 0: the head's own)
     poi_blend: np.ndarray | None = None
+    #: (n_out, n_out) second moments of the published outputs' held-out errors (truth - head),
+    #: how the layers' errors go together (:meth:`condition_on_lid`); None: not known
+    error_cov: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.centers_sq = np.einsum('ij,ij->i', self.centers, self.centers)
@@ -156,6 +159,38 @@ class ShapeHead:
     def kernel(self, Z: np.ndarray) -> np.ndarray:
         return rbf_rows(Z, self.centers, self.centers_sq, self.gamma)
 
+    def condition_on_lid(self, y: np.ndarray, sd: np.ndarray, lid: np.ndarray,
+                         lid_sd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One output row ``y`` (with its standard deviations ``sd``) updated by a measurement
+        of the lid: ``lid`` its centre (mm) and tilt (rotation vector x, y, deg), ``lid_sd``
+        their standard deviations (the lid fit's).
+
+        The head's errors are taken as normal with the covariance :attr:`error_cov` scaled
+        to this image's intervals (``sd``), and every layer's outputs are conditioned on the
+        measurement (the Kalman update): the lid moves toward it, the rings by as much as their
+        errors went with the lid's on held-out data. The point of interest is left as it is
+        (its intervals are calibrated as published). Without ``error_cov``, the outputs'
+        variances alone: the lid alone moves. Returns the updated (y, sd)."""
+        n_out = len(y)
+        base = self.q90 / Z90
+        if self.error_cov is not None:
+            s = float(sd[-1] / base[-1]) if base[-1] > 0 else 1.0
+            P = self.error_cov * s * s
+        else:
+            P = np.diag(np.asarray(sd, dtype=np.float64) ** 2)
+        cols = layer_slice(self.n_layers - 1).start + np.arange(5)
+        Hm = np.zeros((5, n_out))
+        Hm[np.arange(5), cols] = 1.0
+        S = Hm @ P @ Hm.T + np.diag(np.asarray(lid_sd, dtype=np.float64) ** 2)
+        K = P @ Hm.T @ np.linalg.inv(S)
+        K[:3] = 0.0                      # the point of interest keeps its calibrated intervals
+        out = np.asarray(y, dtype=np.float64) + K @ (np.asarray(lid, dtype=np.float64)
+                                                     - y[cols])
+        var = np.diag(P) - np.einsum('ij,jk,ik->i', K, Hm, P)
+        out_sd = np.array(sd, dtype=np.float64)
+        out_sd[3:] = np.sqrt(np.maximum(var[3:], 0.0))
+        return out, out_sd
+
     def scale(self, score: np.ndarray | float | None) -> np.ndarray:
         """s(x) of guard scores (1 without one)."""
         if score is None:
@@ -171,9 +206,12 @@ class ShapeHead:
         return y, np.broadcast_to(sd, y.shape).copy()
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {'shape_centers': self.centers, 'shape_weights': self.weights,
-                'shape_intercept': self.intercept, 'shape_q90': self.q90,
-                'shape_poi_blend': self.poi_blend}
+        out = {'shape_centers': self.centers, 'shape_weights': self.weights,
+               'shape_intercept': self.intercept, 'shape_q90': self.q90,
+               'shape_poi_blend': self.poi_blend}
+        if self.error_cov is not None:
+            out['shape_error_cov'] = self.error_cov
+        return out
 
     def meta(self) -> dict[str, Any]:
         return {'gamma': self.gamma, 'alpha': self.alpha, 'outputs': list(self.outputs),
@@ -253,6 +291,17 @@ def fit_shape_head(Z: np.ndarray, Y: np.ndarray, *, gamma: float, alpha: float =
     return head, oof
 
 
+def error_moments(err: np.ndarray) -> np.ndarray:
+    """(n_out, n_out) second moments ``E[e e^T]`` of errors ``err`` (n, n_out; rows with a NaN
+    left out), the bias included, made exactly symmetric."""
+    e = np.asarray(err, dtype=np.float64)
+    e = e[np.isfinite(e).all(axis=1)]
+    if len(e) == 0:
+        return np.zeros((err.shape[1], err.shape[1]))
+    m = e.T @ e / len(e)
+    return (m + m.T) / 2.0
+
+
 def fit_poi_blend(head_err: np.ndarray, svr_err: np.ndarray) -> np.ndarray:
     """Per axis, the weight ``w`` in [0, 1] for which ``w svr + (1 - w) head`` has the least
     squared error, from the errors (n, 3) of both on held-out runs (NaN in ``svr_err`` for an
@@ -279,7 +328,8 @@ def calibrate(head: ShapeHead, oof_error: np.ndarray, oof_score: np.ndarray,
         oof_score: (n,) out-of-fold guard scores of the same rows (``d_ref`` is their
             :data:`SCALE_QUANTILE` quantile).
         held_out: (errors (m, n_out) of the fitted head, guard scores (m,)) of calibration runs
-            of other sessions.
+            of other sessions; given, the intervals are theirs (the out-of-fold errors set
+            ``d_ref`` and are reported beside them).
 
     Returns:
         what was used: the quantiles from each source (for the report and the model file).
@@ -294,8 +344,14 @@ def calibrate(head: ShapeHead, oof_error: np.ndarray, oof_score: np.ndarray,
         err = np.vstack([e for e, _ in held_out])
         sc = np.concatenate([s for _, s in held_out])
         q_cal = conformal_factor(np.abs(err) / head.scale(sc)[:, None])
-        q = np.maximum(q_oof, q_cal)
-        info.update({'q90_calibration': q_cal.tolist(), 'calibration_samples': int(err.shape[0])})
+        # the calibration runs are another session's lateral runs, as a test run is: their
+        # errors are the ones a test run's are exchangeable with (the conformal guarantee's
+        # condition), the training run's out-of-fold ones are not
+        q = q_cal
+        info.update({'q90_calibration': q_cal.tolist(), 'calibration_samples': int(err.shape[0]),
+                     'source': 'calibration runs'})
+    else:
+        info['source'] = 'out-of-fold errors of the training run'
     # an output the data never vary (its errors all 0) still gets a finite, positive width
     head.q90 = np.maximum(np.asarray(q, dtype=np.float64), Q90_FLOOR)
     return info
@@ -303,9 +359,10 @@ def calibrate(head: ShapeHead, oof_error: np.ndarray, oof_score: np.ndarray,
 
 def head_from_arrays(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any],
                      n_features: int, fail: Callable[[str], Exception],
-                     with_blend: bool = True) -> ShapeHead:
+                     with_blend: bool = True, with_cov: bool = True) -> ShapeHead:
     """The head stored in a model file (checked: shapes, finite values). ``with_blend``: the
-    file holds ``shape_poi_blend`` (format version 3; before it, the weights are 0)."""
+    file holds ``shape_poi_blend`` (format version 3; before it, the weights are 0);
+    ``with_cov``: it may hold ``shape_error_cov`` (format version 5)."""
     outputs = meta.get('outputs')
     if not isinstance(outputs, list) or not outputs or not all(isinstance(o, str)
                                                                for o in outputs):
@@ -344,8 +401,18 @@ def head_from_arrays(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any],
         if not (np.isfinite(blend).all() and ((blend >= 0) & (blend <= 1)).all()):
             raise fail(f'shape head: the point-of-interest weights {blend.tolist()} must lie '
                        f'in [0, 1]')
+    cov = arrays.get('shape_error_cov') if with_cov else None
+    if cov is not None:
+        n = len(outputs)
+        if cov.shape != (n, n) or cov.dtype.kind != 'f' or not np.isfinite(cov).all():
+            raise fail(f"shape head: array 'shape_error_cov' of shape {cov.shape}, expected "
+                       f'finite ({n}, {n})')
+        if (np.diag(cov) < 0).any() or not np.allclose(cov, cov.T, rtol=1e-6, atol=1e-9):
+            raise fail("shape head: 'shape_error_cov' is not a covariance (symmetric, "
+                       'diagonal >= 0)')
+        cov = cov.astype(np.float64)
     return ShapeHead(got['shape_centers'], got['shape_weights'], got['shape_intercept'],
-                     got['shape_q90'], ref, gamma, alpha, tuple(outputs), blend)
+                     got['shape_q90'], ref, gamma, alpha, tuple(outputs), blend, cov)
 
 
 # -- the out-of-distribution guard -------------------------------------------------------------

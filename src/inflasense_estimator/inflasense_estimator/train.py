@@ -30,6 +30,7 @@ from .shape import (
     N_LAYERS,
     OUTPUTS,
     calibrate,
+    error_moments,
     fit_disagreement,
     fit_guard,
     fit_poi_blend,
@@ -460,6 +461,10 @@ def fit_shape(model: PositionModel, X: np.ndarray, Y: np.ndarray, *, progress: b
         blend = {'weights': [float(v) for v in head.poi_blend], 'head_rmse_mm': rmse(yh[:, :3]),
                  'svr_rmse_mm': rmse(ys), 'blend_rmse_mm': rmse(yb[:, :3])}
     intervals = calibrate(head, oof - Y, guard_oof, held)
+    # how the outputs' errors go together: another session's (the calibration runs') where
+    # there are such runs, else the training run's out-of-fold errors
+    err = -held[0][0] if held else Y - oof
+    head.error_cov = error_moments(err)
     cv = shape_cv_summary(oof, Y)
     if blend:
         cv['poi_blend'] = blend

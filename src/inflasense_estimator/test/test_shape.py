@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -105,7 +106,7 @@ def test_intervals_cover_90_percent_of_a_new_draw_and_widen_far_from_the_data(tr
     assert np.allclose(sd_far, sd_plain * (score / model.shape.score_ref)[:, None])
 
 
-def test_calibration_keeps_the_wider_of_out_of_fold_and_held_out_runs():
+def test_calibration_runs_set_the_intervals_when_given():
     from inflasense_estimator.shape import ShapeHead
     rng = np.random.default_rng(0)
     head = ShapeHead(np.zeros((2, 3)), np.zeros((2, 2)), np.zeros(2), np.ones(2), 1.0, 0.1,
@@ -119,7 +120,9 @@ def test_calibration_keeps_the_wider_of_out_of_fold_and_held_out_runs():
     held = rng.normal(0, 1, (1000, 2)) * [2.0, 0.5]
     info = calibrate(head, oof, scores, [(held, np.ones(1000))])
     assert head.q90[0] == pytest.approx(2 * Z90, rel=0.1)
-    assert head.q90[1] == pytest.approx(info['q90_oof'][1])
+    assert head.q90[1] == pytest.approx(0.5 * Z90, rel=0.1)
+    assert head.q90.tolist() == info['q90_calibration'] and info['source'] == 'calibration runs'
+    assert info['q90_oof'][1] == pytest.approx(Z90, rel=0.06)      # reported beside them
 
 
 def test_the_blend_weight_leans_on_whichever_estimate_erred_less():
@@ -346,8 +349,12 @@ def test_calibration_runs_set_the_disagreement_check():
 
 
 @pytest.mark.parametrize('change, words', [
-    (lambda a, m: m.update(format_version=5),
-     'format version 5, this build reads 1, 2, 3 and 4'),
+    (lambda a, m: m.update(format_version=6),
+     'format version 6, this build reads 1, 2, 3, 4 and 5'),
+    (lambda a, m: a.__setitem__('shape_error_cov', a['shape_error_cov'][:3]),
+     "'shape_error_cov' of shape"),
+    (lambda a, m: a.__setitem__('shape_error_cov', a['shape_error_cov'] + np.triu(
+        np.ones_like(a['shape_error_cov']), 1)), 'not a covariance'),
     (lambda a, m: m['guard'].update(disagree_scale=[1.0, 2.0], disagree_threshold=3.0),
      'guard: bad disagreement check'),
     (lambda a, m: m['guard'].update(disagree_scale=[1.0, -2.0, 1.0], disagree_threshold=3.0),
@@ -386,3 +393,50 @@ def test_cv_summary_reads_layers_and_lid_tilt():
     assert s['layer_rmse_mm'] == pytest.approx([3.0, 0.0, 0.0, 0.0])
     assert s['lid_tilt_rmse_deg'] == pytest.approx(2.0)
     assert s['poi_rmse_mm'] == pytest.approx([0.0, 0.0, 0.0])
+
+
+def test_the_error_moments_are_the_out_of_fold_errors_and_round_trip(trained, tmp_path):
+    X, Y, model, _ = trained
+    P = model.shape.error_cov
+    n = model.shape.n_outputs
+    assert P.shape == (n, n) and np.array_equal(P, P.T)
+    assert (np.linalg.eigvalsh(P) > -1e-9).all()
+    # the diagonal is the mean squared error: the intervals' scale, at the 90 % point
+    rms = np.sqrt(np.diag(P))
+    assert np.all((rms > 0.3 * model.shape.q90 / Z90) & (rms < 3.0 * model.shape.q90 / Z90))
+    back = PositionModel.load(model.save(tmp_path / 'm.npz'))
+    assert np.array_equal(back.shape.error_cov, P)
+
+    def to_v4(arrays, meta):
+        meta['format_version'] = 4
+    old = PositionModel.load(_rewrite(tmp_path / 'm.npz', tmp_path / 'v4.npz', to_v4))
+    assert old.shape.error_cov is None
+
+
+def test_a_lid_measurement_moves_the_rings_as_their_errors_go_with_the_lids(trained):
+    _, _, model, _ = trained
+    head = replace(model.shape)
+    n = head.n_outputs
+    lid = layer_slice(head.n_layers - 1).start
+    ring = layer_slice(head.n_layers - 2).start
+    P = np.eye(n) * 0.01
+    P[lid, lid] = 9.0                           # the lid's x error: sd 3 mm
+    P[ring, ring] = 9.0 * 0.25 + 0.01           # the top ring's x error: half the lid's
+    P[ring, lid] = P[lid, ring] = 9.0 * 0.5
+    head.error_cov = P
+    y = np.arange(n, dtype=np.float64)
+    sd = head.q90 / Z90                         # an ordinary image: s = 1
+    meas = y[lid:lid + 5] + np.array([4.0, 0.0, 0.0, 0.0, 0.0])
+    out, out_sd = head.condition_on_lid(y, sd, meas, np.full(5, 0.01))
+    assert out[lid] == pytest.approx(y[lid] + 4.0, abs=1e-3)
+    assert out[ring] == pytest.approx(y[ring] + 2.0, abs=1e-2)
+    assert np.array_equal(out[:3], y[:3]) and np.array_equal(out_sd[:3], sd[:3])
+    others = np.setdiff1d(np.arange(3, n), [lid, ring])
+    assert np.allclose(out[others], y[others], atol=1e-6)
+    assert out_sd[lid] == pytest.approx(0.01, rel=0.05) and out_sd[ring] < 0.2
+    # without the moments only the lid moves, to the variance-weighted mean
+    head.error_cov = None
+    out2, out2_sd = head.condition_on_lid(y, sd, meas, sd[lid:lid + 5])
+    assert out2[lid] == pytest.approx(y[lid] + 2.0)
+    assert np.array_equal(np.delete(out2, range(lid, lid + 5)), np.delete(y, range(lid, lid + 5)))
+    assert out2_sd[lid] == pytest.approx(sd[lid] / np.sqrt(2.0))

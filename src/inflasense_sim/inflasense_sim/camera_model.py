@@ -222,7 +222,8 @@ def undistort(theta_d: np.ndarray, d: Sequence[float], theta_max: float = 1.75) 
 
 
 @lru_cache(maxsize=4)
-def _atlas(pattern_seed: int, mm_per_px: float, lid_layout: str = 'paper'
+def _atlas(pattern_seed: int, mm_per_px: float,
+           lid_layout: str = pattern.DEFAULT_LID_LAYOUT
            ) -> tuple[np.ndarray, tuple, tuple, int, int]:
     """Texture atlas: level 0 tiles in the first row, half-resolution tiles below.
 
@@ -278,7 +279,8 @@ class FisheyeRenderer:
                  f_px: float | None = None, dist: Sequence[float] = ELP_D, grid_step: int = 8,
                  jpeg_quality: int = JPEG_QUALITY, noise: bool = True,
                  pattern_seed: int = pattern.PATTERN_SEED, mm_per_texel: float = 0.2,
-                 mount_yaw_rad: float = MOUNT_YAW_RAD, lid_layout: str = 'paper') -> None:
+                 mount_yaw_rad: float = MOUNT_YAW_RAD,
+                 lid_layout: str = pattern.DEFAULT_LID_LAYOUT) -> None:
         if width % grid_step or height % grid_step:
             raise ValueError(f'image size {width}x{height} must be a multiple of '
                              f'grid_step {grid_step}')

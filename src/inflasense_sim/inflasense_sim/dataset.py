@@ -40,6 +40,7 @@ from inflasense_tof.node import TofConfig, range_msg
 
 from .faults import FaultError, check_fault
 from .nuisance import NuisanceParams, describe, parse_nuisances
+from .pattern import DEFAULT_LID_LAYOUT, PATTERN_SEED, lid_pattern
 from .scenarios import SCENARIOS, Simulation, with_nuisance
 from .state import STATE_BATCH, STATE_LABEL, SimState
 
@@ -47,6 +48,8 @@ from .state import STATE_BATCH, STATE_LABEL, SimState
 #: reproducible
 EPOCH_NS = SIM_EPOCH_NS
 META_FILE = 'generate.json'
+#: the lid's stencil beside every generated bag (:class:`inflasense_estimator.lidfit.LidPattern`)
+LID_PATTERN_FILE = 'lid_pattern.yaml'
 
 
 class GenerateError(InflasenseError):
@@ -69,7 +72,7 @@ class GenerateSpec:
     nuisances: str = 'all'         # the rig's nuisances (inflasense_sim.nuisance)
     fault: str = ''                # an unseen condition (inflasense_sim.faults); '': none
     fault_at_s: float = 0.0        # from this time of the run (s)
-    lid_layout: str = 'paper'      # how the lid is painted (pattern.LID_LAYOUTS)
+    lid_layout: str = DEFAULT_LID_LAYOUT   # how the lid is painted (pattern.LID_LAYOUTS)
 
     def validate(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -326,9 +329,10 @@ def generate(out: str | Path, spec: GenerateSpec,
     """
     from tqdm import tqdm
     spec.validate()
-    if spec.lid_layout != 'paper':
+    if spec.lid_layout != DEFAULT_LID_LAYOUT:
         if renderer_factory is not default_renderer:
-            raise GenerateError('a lid layout other than the paper\'s needs the simulated camera')
+            raise GenerateError(f'a lid layout other than the default ({DEFAULT_LID_LAYOUT}) '
+                                'needs the simulated camera')
         renderer_factory = partial(renderer_with, {'lid_layout': spec.lid_layout})
     out = Path(out)
     if out.exists():
@@ -399,10 +403,19 @@ def generate(out: str | Path, spec: GenerateSpec,
     if spec.fault:
         meta['fault_at_ns'] = EPOCH_NS + int(round(spec.fault_at_s * 1e9))
     (out / META_FILE).write_text(json.dumps(meta, indent=2) + '\n')
+    lid_pattern(spec.lid_layout, _pattern_seed(renderer_factory)).save(out / LID_PATTERN_FILE)
     return {'path': str(out), 'counts': counts, 'seconds': elapsed,
             'frames_per_s': spec.frames / elapsed if elapsed > 0 else float('inf'),
             'tof_status_counts': dict(sorted(status.items())),
             'workers': workers, 'meta': meta}
+
+
+def _pattern_seed(factory: Callable[[int], Any]) -> int:
+    """The pattern seed of the renderers ``factory`` makes (as :func:`_mount_yaw` reads it)."""
+    args = getattr(factory, 'args', ())
+    if args and isinstance(args[0], dict):
+        return int(args[0].get('pattern_seed', PATTERN_SEED))
+    return PATTERN_SEED
 
 
 def _mount_yaw(factory: Callable[[int], Any]) -> float | None:
@@ -418,7 +431,7 @@ def _mount_yaw(factory: Callable[[int], Any]) -> float | None:
     return None
 
 
-def made_by_this_simulator(bag: str | Path, lid_layout: str = 'paper') -> bool:
+def made_by_this_simulator(bag: str | Path, lid_layout: str = DEFAULT_LID_LAYOUT) -> bool:
     """Whether ``bag``'s ``generate.json`` says it was generated with this state layout, these
     nuisance strengths, this camera turn and the lid painted as ``lid_layout``, and the bag
     holds every topic generate writes now (/mocap/shape, say, which older data sets lack):

@@ -55,6 +55,9 @@ PATTERN_SEED = 2019
 #: cut-outs keep in view [A: a stencil with more holes; docs/estimator.md, "Pattern-feature
 #: combinations", measures what it does for the lid's tilt].
 LID_LAYOUTS = ('paper', 'dense')
+#: the simulated actuator's lid: densely painted, so that its dots pin its pose (the paper's
+#: layout stays available)
+DEFAULT_LID_LAYOUT = 'dense'
 DENSE_LID_DOTS = 90
 DENSE_LID_SPACING_M = 0.0042
 DENSE_LID_RADIUS_M = 0.030
@@ -85,7 +88,7 @@ def check_lid_layout(lid_layout: str) -> str:
 def layer_pattern(index: int, n_layers: int = 4, pattern_seed: int = PATTERN_SEED,
                   cutout_radius_m: float = CUTOUT_RADIUS_M,
                   outer_radius_m: float = OUTER_RADIUS_M,
-                  lid_layout: str = 'paper') -> LayerPattern:
+                  lid_layout: str = DEFAULT_LID_LAYOUT) -> LayerPattern:
     """The fixed random layout of layer ``index`` (the last layer is the closed lid).
 
     Dots are thrown uniformly over the annulus from just outside the dashed ring out to where
@@ -122,6 +125,16 @@ def layer_pattern(index: int, n_layers: int = 4, pattern_seed: int = PATTERN_SEE
     return LayerPattern(cutout_radius_m=rc, ring_radius_m=ring_r,
                         ring_phase_rad=float(rng.uniform(0, 2 * np.pi)),
                         dots_xy_m=np.asarray(dots, dtype=np.float64).reshape(-1, 2))
+
+
+def lid_pattern(lid_layout: str = DEFAULT_LID_LAYOUT, pattern_seed: int = PATTERN_SEED):
+    """The lid's stencil as :class:`inflasense_estimator.lidfit.LidPattern`: its dots on the
+    flat sheet, the cut-outs' radius and the sheet's (what the lid's dot fit needs)."""
+    from inflasense_estimator.lidfit import LidPattern
+    pat = layer_pattern(3, 4, pattern_seed, lid_layout=lid_layout)
+    return LidPattern(pat.dots_xy_m, CUTOUT_RADIUS_M, OUTER_RADIUS_M, DOT_DIAMETER_M,
+                      description=f'the simulated lid, {lid_layout} layout, pattern seed '
+                                  f'{pattern_seed}')
 
 
 def paint_mask(pat: LayerPattern, size_px: int, mm_per_px: float,
@@ -168,7 +181,7 @@ def layer_texture(index: int, n_layers: int = 4, mm_per_px: float = 0.2,
                   pattern_seed: int = PATTERN_SEED,
                   cutout_radius_m: float = CUTOUT_RADIUS_M,
                   outer_radius_m: float = OUTER_RADIUS_M,
-                  lid_layout: str = 'paper') -> np.ndarray:
+                  lid_layout: str = DEFAULT_LID_LAYOUT) -> np.ndarray:
     """Albedo texture (float32, square, side covering the sheet's 2 x outer radius).
 
     Paint albedo varies smoothly (sprayed coats), the fabric finely (weave); both fixed per
@@ -193,7 +206,7 @@ def pattern_textures(n_layers: int = 4, mm_per_px: float = 0.2,
                      pattern_seed: int = PATTERN_SEED,
                      cutout_radius_m: float = CUTOUT_RADIUS_M,
                      outer_radius_m: float = OUTER_RADIUS_M,
-                     lid_layout: str = 'paper') -> list[np.ndarray]:
+                     lid_layout: str = DEFAULT_LID_LAYOUT) -> list[np.ndarray]:
     """The albedo textures of all layers, bottom to top (the last is the closed lid)."""
     return [layer_texture(i, n_layers, mm_per_px, pattern_seed, cutout_radius_m, outer_radius_m,
                           lid_layout)

@@ -148,9 +148,11 @@ def test_pattern_visible_above_20mm_and_lighting_drastically_different_below(cle
 
     high = [stats(e) for e in (0.030, 0.045, 0.060, 0.080)]
     low = [stats(e) for e in (0.011, 0.014)]
-    for _med, contrast, sat in high:
+    for k, (_med, contrast, sat) in enumerate(high):
         assert contrast > 60, high          # white rings and dots stand out of black fabric
-        assert sat == 0.0, high             # and nothing saturates
+        # and nothing saturates but, at 30 mm, the dense lid's dots nearest the LEDs (a few
+        # hundred pixels)
+        assert sat == 0.0 if k else sat < 0.005, high
     med_high = max(h[0] for h in high[1:])     # the working range, 45 mm and up
     for med, _contrast, sat in low:
         assert med > 1.5 * med_high, (low, high)   # the fabric itself glows near the LEDs

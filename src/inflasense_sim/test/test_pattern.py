@@ -9,8 +9,9 @@ from inflasense_sim import pattern as pt
 
 @pytest.mark.parametrize('index', [0, 1, 2, 3])
 def test_dot_layout_is_fixed_spaced_and_around_the_ring(index):
-    a = pt.layer_pattern(index)
-    b = pt.layer_pattern(index)
+    # the paper's layout (the dense lid's: tests/unit/test_lidfit.py)
+    a = pt.layer_pattern(index, lid_layout='paper')
+    b = pt.layer_pattern(index, lid_layout='paper')
     assert np.array_equal(a.dots_xy_m, b.dots_xy_m)          # the same actuator every run
     assert len(a.dots_xy_m) == pt.DOTS_PER_LAYER
     d = np.linalg.norm(a.dots_xy_m[:, None] - a.dots_xy_m[None], axis=2)

@@ -3,11 +3,13 @@
 Prints a table of figures against the targets of the project and writes them as JSON with
 ``--json FILE``. Sections run in order; ``--only`` picks some. The graph section streams
 640x480 images at ``--fps`` through real features_node and estimator_node processes and reports
-fps, dropped frames and latency (image stamp -> estimate receipt). ``sim_graph`` runs the whole
-sim profile in real time (the camera rate it keeps); ``lockstep`` runs it in lockstep for
-``--lockstep-seconds`` of sim time (the real-time factor it reaches). The long ones are opt-in:
-``--search`` (full 5-fold grid search over S = 1..4, minutes) and ``--soak S`` (the live sim graph
-for S seconds, every image followed to its estimate, memory per node).
+fps, dropped frames and latency (image stamp -> estimate receipt); ``graph_lid`` the same at
+``--lid-fps`` with estimator_node fitting the lid (its default ``lid_fit_period_s``).
+``sim_graph`` runs the whole sim profile in real time (the camera rate it keeps); ``lockstep``
+runs it in lockstep for ``--lockstep-seconds`` of sim time (the real-time factor it reaches).
+The long ones are opt-in: ``--search`` (full 5-fold grid search over S = 1..4, minutes) and
+``--soak S`` (the live sim graph for S seconds, every image followed to its estimate, memory
+per node).
 """
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +29,8 @@ from ..argtypes import non_negative, positive
 #: this command, as the benchmarks start it in their child processes
 CLI = (sys.executable, '-m', 'inflasense_bringup.cli')
 
-SECTIONS = ('features', 'predict', 'train', 'render', 'plant', 'record', 'graph', 'sim_graph',
-            'lockstep')
+SECTIONS = ('features', 'predict', 'train', 'render', 'plant', 'record', 'graph', 'graph_lid',
+            'sim_graph', 'lockstep')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -43,6 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--graph-bag', metavar='BAG',
                         help='camera bag the graph section plays (default: 200 frames that '
                         '`inflasense generate` writes at 100 Hz)')
+    parser.add_argument('--lid-fps', type=positive, default=50.0,
+                        help='graph_lid image rate (50, the sim camera\'s)')
     parser.add_argument('--graph-seconds', type=positive, default=20.0,
                         help='graph measurement time (20 s)')
     parser.add_argument('--record-seconds', type=positive, default=10.0,
@@ -74,8 +79,21 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def _once(given: Path | None, what: str, make: Callable[[], Path]) -> Callable[[], Path]:
+    """A getter of ``given``, or of what ``make`` makes (saying ``what``) on its first call."""
+    made = [given] if given is not None else []
+
+    def get() -> Path:
+        if not made:
+            _say(what)
+            made.append(make())
+        return made[0]
+    return get
+
+
 def run_sections(args: argparse.Namespace) -> dict[str, Any]:
     from inflasense_analysis.benchmark import (
+        BenchError,
         graph_benchmark,
         lockstep_benchmark,
         make_image_bag,
@@ -94,14 +112,12 @@ def run_sections(args: argparse.Namespace) -> dict[str, Any]:
     res['machine']['probe_ms_start'] = machine_probe_ms()
     res['machine']['probe_2core_ms_start'] = machine_probe_ms(parallel=2)
     work = temp_workdir()
-    model = Path(args.model) if args.model else None
-
-    def need_model() -> Path:
-        nonlocal model
-        if model is None:
-            _say('training a model on a small generated data set (1000 frames)')
-            model = make_model(CLI, Path(work.name))
-        return model
+    need_model = _once(Path(args.model) if args.model else None,
+                       'training a model on a small generated data set (1000 frames)',
+                       lambda: make_model(CLI, Path(work.name)))
+    need_images = _once(Path(args.graph_bag) if args.graph_bag else None,
+                        'generating the camera bag to play (200 frames at 100 Hz)',
+                        lambda: make_image_bag(CLI, Path(work.name)))
 
     # --settle-seconds when given; else each section's own settling time
     settle = {} if args.settle_seconds is None else {'settle_s': args.settle_seconds}
@@ -131,14 +147,18 @@ def run_sections(args: argparse.Namespace) -> dict[str, Any]:
             elif sec == 'record':
                 from inflasense_analysis.bench_record import record_benchmark
                 out = record_benchmark(CLI, duration_s=args.record_seconds)
-            elif sec == 'graph':
-                if args.graph_bag:
-                    images = Path(args.graph_bag)
-                else:
-                    _say('generating the camera bag to play (200 frames at 100 Hz)')
-                    images = make_image_bag(CLI, Path(work.name))
-                out = graph_benchmark(need_model(), images, fps=args.fps,
-                                      seconds=args.graph_seconds, progress=_say)
+            elif sec in ('graph', 'graph_lid'):
+                images = need_images()
+                lid = None
+                if sec == 'graph_lid':
+                    lid = images / 'lid_pattern.yaml'
+                    if not lid.is_file():
+                        raise BenchError(f'{images}: no lid_pattern.yaml beside the images '
+                                         '(inflasense generate writes it)')
+                out = graph_benchmark(need_model(), images,
+                                      fps=args.fps if lid is None else args.lid_fps,
+                                      seconds=args.graph_seconds, lid_pattern=lid,
+                                      progress=_say)
             elif sec == 'sim_graph':
                 out = soak_benchmark(CLI, args.sim_seconds, model=need_model(),
                                      settle_s=settle.get('settle_s', 15.0), sample_s=5.0,

@@ -28,6 +28,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='ToF calibration (from `inflasense tof calibrate`) to compare with')
     parser.add_argument('--rate', type=positive, default=1.0,
                         help='playback rate factor on the recorded timing (1.0)')
+    parser.add_argument('--lid-pattern', metavar='YAML',
+                        help="the lid's painted dots (lid_pattern.yaml beside a generated bag): "
+                             'estimator_node fits the lid to them (a slower '
+                             'replay; docs/estimator.md)')
     parser.add_argument('--undisturbed', type=positive, metavar='S',
                         help='seconds from the start without lateral motion (default: the '
                              "bag's scenario metadata; 19 s for a lateral run)")
@@ -57,12 +61,22 @@ def main(args: argparse.Namespace) -> int:
     if args.tof_calibration:
         from inflasense_tof.calibration import TofCalibration
         cal = TofCalibration.load(args.tof_calibration)
+    if args.lid_pattern:
+        from inflasense_estimator.lidfit import LidPattern
+        LidPattern.load(args.lid_pattern)            # a bad file: one line, before the nodes
+        if not args.model:
+            raise InflasenseError('--lid-pattern goes with --model (the replay fits the lid)')
     if args.model:
         model = PositionModel.load(args.model)
         require_topics(bag, topics, [IMAGE_TOPIC, TRUTH_TOPIC])
         result['model'] = str(args.model)
         result['S'] = model.S
-        rep = replay(bag, args.model, model.S, rate=args.rate,
+        if args.lid_pattern:
+            if model.shape is None:
+                raise InflasenseError(f'--lid-pattern: the lid fit starts from the shape head, '
+                                      f'and {args.model} has none')
+            result['lid_pattern'] = str(args.lid_pattern)
+        rep = replay(bag, args.model, model.S, rate=args.rate, lid_pattern=args.lid_pattern,
                      log=lambda m: print(m, file=sys.stderr))
         camera = ev.camera_eval(bag, rep.stamps_ns, rep.estimates, rep.latency_ms,
                                 rep.duration_s)

@@ -56,9 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f'{" | ".join(FAULTS)} (default: none)')
     parser.add_argument('--fault-at', type=float, default=0.0, metavar='S',
                         help='time of the run (s) from which the fault is on (default 0)')
-    parser.add_argument('--lid-layout', choices=('paper', 'dense'), default='paper',
-                        help="how the lid is painted: as the paper's rings (default) or densely "
-                             'where the cut-outs keep it in view (see inflasense lidfit)')
+    parser.add_argument('--lid-layout', choices=('paper', 'dense'), default='dense',
+                        help='how the lid is painted: densely where the cut-outs keep it in '
+                             "view (default; see inflasense lidfit), or as the paper's lid")
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
@@ -77,7 +77,7 @@ def main(args: argparse.Namespace) -> int:
     print(f"wrote {res['path']}: {spec.frames} frames of scenario {spec.scenario} "
           f"(seed {spec.seed}, nuisances {res['meta']['nuisances']}"
           f"{f', fault {spec.fault} from {spec.fault_at_s:g} s' if spec.fault else ''}"
-          f"{f', {spec.lid_layout} lid' if spec.lid_layout != 'paper' else ''}, "
+          f", {spec.lid_layout} lid, "
           f"{spec.duration_s:.1f} s simulated) in {res['seconds']:.1f} s, "
           f"{res['frames_per_s']:.0f} frames/s")
     print(f'messages: {counts}')
