@@ -186,6 +186,21 @@ def test_the_numpy_projection_is_opencvs_fisheye_model_for_stacks_of_points():
     assert np.array_equal(cam.project(p[0]), uv[0])
 
 
+def test_the_fitters_projection_is_the_lids_dots_tilted_through_opencvs_camera():
+    fitter = sim_fitter(FisheyeRenderer())
+    from inflasense_estimator.lidfit import rotvec_matrix
+    p = np.array([4.0, -2.0, 55.0, 6.0, -3.0, 5.0, 1.5, -0.5, 0.15])
+    c, s = np.cos(np.radians(p[5])), np.sin(np.radians(p[5]))
+    f = fitter.dots - p[6:8] * 1e-3
+    f = np.stack([c * f[:, 0] + s * f[:, 1], -s * f[:, 0] + c * f[:, 1]], axis=1)
+    cos_a = np.sqrt(1.0 - p[8] ** 2)
+    local = np.c_[f * cos_a, -np.hypot(f[:, 0], f[:, 1]) * p[8]]
+    world = p[:3] * 1e-3 + local @ rotvec_matrix((p[3], p[4], 0.0)).T
+    ref, _ = cv2.fisheye.projectPoints(world.reshape(-1, 1, 3), np.zeros(3), np.zeros(3),
+                                       fitter.camera.K, fitter.camera.D)
+    assert np.abs(fitter.project(p) - ref.reshape(-1, 2)).max() < 1e-6
+
+
 def test_the_fitters_stacked_projection_is_row_by_row():
     fitter = sim_fitter(FisheyeRenderer())
     rng = np.random.default_rng(1)
@@ -244,6 +259,8 @@ def test_the_fit_schedule_fits_once_a_period_and_carries_the_last_correction_a_w
     assert not s.due(150 * ms) and s.due(200 * ms) and s.carried(200 * ms)[0] == 1.0
     s.done(200 * ms, np.array([3.0, 0, 0, 0, 0]))
     assert s.carried(420 * ms)[0] == 3.0
+    # stamps that start again (a clock reset): the schedule starts again
+    assert s.due(10 * ms) and s.carried(10 * ms) is None
     every = FitSchedule(period_s=0.0, hold_s=0.0)
     every.done(5, None)
     assert every.due(5) and every.due(6) and every.carried(5) is None

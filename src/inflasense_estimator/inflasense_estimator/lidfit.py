@@ -17,9 +17,9 @@ combinations"). This module fits them:
 
 Layers are given as the shape head gives them: centre (mm) and rotation vector (deg), in
 ``inflasense_base``. :class:`LidPattern` is the stencil's file (``lid_pattern.yaml``, which
-``inflasense generate`` writes beside every bag); given one, estimator_node fits the lid in every
-image (:mod:`inflasense_estimator.node`). ``inflasense lidfit`` studies the fit and prints what
-it takes an image.
+``inflasense generate`` writes beside every bag); given one, estimator_node fits the lid once
+every period of image time (:class:`FitSchedule`, :mod:`inflasense_estimator.node`).
+``inflasense lidfit`` studies the fit and prints what it takes an image.
 """
 from __future__ import annotations
 
@@ -468,7 +468,11 @@ class FitSchedule:
         self.correction: np.ndarray | None = None
 
     def due(self, stamp_ns: int) -> bool:
-        """Whether the image stamped ``stamp_ns`` is to be fitted."""
+        """Whether the image stamped ``stamp_ns`` is to be fitted (a stamp before the last fit's,
+        a clock that started again, starts the schedule again)."""
+        if self._next_ns is not None and stamp_ns < self._next_ns - self.period_ns:
+            self._next_ns = self._accepted_ns = None
+            self.correction = None
         return self._next_ns is None or stamp_ns >= self._next_ns
 
     def done(self, stamp_ns: int, correction: np.ndarray | None) -> None:

@@ -157,6 +157,7 @@ class EstimatorNode(GraphNode):
             self._lid_sd = np.r_[self.cfg.lid_fit_sd_mm, self.cfg.lid_fit_sd_deg]
             self._fitter = None
             self._camera_key: tuple = ()
+            self._camera_state = 'no /camera/camera_info yet'
             self._last_fit: LidFit | None = None
             self._schedule = FitSchedule(self.cfg.lid_fit_period_s, self.cfg.lid_fit_hold_s)
             self.lid_carried = 0
@@ -171,7 +172,7 @@ class EstimatorNode(GraphNode):
                            reliability=ReliabilityPolicy.RELIABLE))
             self.create_subscription(CameraInfo, '/camera/camera_info', self._on_camera_info,
                                      qos('/camera/camera_info'))
-            self.create_timer(IMAGE_WAIT_S / 2, self._flush_waiting,
+            self.create_timer(IMAGE_WAIT_S / 5, self._flush_waiting,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.create_subscription(Image, '/features', self._on_features, qos('/features'))
         # lockstep: the plant may run this far ahead of the last message handled
@@ -196,13 +197,22 @@ class EstimatorNode(GraphNode):
         if self._lid is not None:
             image = self._images.pop(stamp, None)
             newest = next(reversed(self._images), None)
-            if image is None and not (newest is not None and newest > stamp):
-                # its image may still come (a later one means it will not)
+            if image is None and self._image_may_come(stamp, newest):
+                if stamp in self._waiting:          # the same stamp twice: the first goes on
+                    self._handle_done(self._waiting.pop(stamp)[1], stamp, None)
                 self._waiting[stamp] = (time.monotonic(), msg)
                 return
             self._handle_done(msg, stamp, image)
             return
         self._handle_done(msg, stamp, None)
+
+    def _image_may_come(self, stamp: int, newest: int | None) -> bool:
+        """Whether to wait for the image of ``stamp``: not once a later image came, nor while
+        no image could be fitted (no calibration yet) or nothing publishes images."""
+        if newest is not None and newest > stamp:
+            return False
+        return (self._fitter is not None
+                and self.count_publishers('/camera/image_raw') > 0)
 
     def _handle_done(self, msg: Image, stamp: int, image: Image | None) -> None:
         try:
@@ -240,8 +250,10 @@ class EstimatorNode(GraphNode):
         except ValueError as exc:
             self._fitter = None
             self.last_error = f'/camera/camera_info: {exc}; no lid fit'
+            self._camera_state = f'refused: {exc}'
             self.get_logger().error(self.last_error)
             return
+        self._camera_state = 'calibrated'
         self._fitter = self._lid.fitter(cam)
         self._last_fit = None
 
@@ -360,8 +372,7 @@ class EstimatorNode(GraphNode):
             extra.update(lid_fits=self.lid_fits, lid_fits_accepted=self.lid_accepted,
                          lid_fits_tracked=self.lid_tracked, lid_fits_carried=self.lid_carried,
                          lid_fit_ms=f'{self.lid_fit_ms:.1f}',
-                         lid_camera='calibrated' if self._fitter is not None
-                         else 'no /camera/camera_info yet')
+                         lid_camera=self._camera_state)
         level, text, values = stream_status(self.rate, self.rejected, self.last_error,
                                             model=self.cfg.model_path, axes=self.cfg.axes,
                                             shape=self.shape is not None, **extra)

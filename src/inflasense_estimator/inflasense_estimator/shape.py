@@ -169,8 +169,11 @@ class ShapeHead:
         to this image's intervals (``sd``), and every layer's outputs are conditioned on the
         measurement (the Kalman update): the lid moves toward it, the rings by as much as their
         errors went with the lid's on held-out data. The point of interest is left as it is
-        (its intervals are calibrated as published). Without ``error_cov``, the outputs'
-        variances alone: the lid alone moves. Returns the updated (y, sd)."""
+        (its intervals are calibrated as published). Each updated output's standard deviation
+        is its calibrated one times the square root of the update's variance ratio (posterior
+        over prior), so one the update does not reach keeps its calibrated value. Without
+        ``error_cov``, the outputs' variances alone: the lid alone moves. Returns the updated
+        (y, sd)."""
         n_out = len(y)
         base = self.q90 / Z90
         if self.error_cov is not None:
@@ -186,9 +189,14 @@ class ShapeHead:
         K[:3] = 0.0                      # the point of interest keeps its calibrated intervals
         out = np.asarray(y, dtype=np.float64) + K @ (np.asarray(lid, dtype=np.float64)
                                                      - y[cols])
-        var = np.diag(P) - np.einsum('ij,jk,ik->i', K, Hm, P)
+        prior = np.diag(P)
+        var = prior - np.einsum('ij,jk,ik->i', K, Hm, P)
+        # each calibrated standard deviation shrinks as the update shrinks its variance; one
+        # the update does not reach keeps its calibrated value
+        ratio = np.where(prior > 0, np.clip(var, 0.0, None) / np.where(prior > 0, prior, 1.0),
+                         1.0)
         out_sd = np.array(sd, dtype=np.float64)
-        out_sd[3:] = np.sqrt(np.maximum(var[3:], 0.0))
+        out_sd[3:] = out_sd[3:] * np.sqrt(ratio[3:])
         return out, out_sd
 
     def scale(self, score: np.ndarray | float | None) -> np.ndarray:
@@ -407,9 +415,11 @@ def head_from_arrays(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any],
         if cov.shape != (n, n) or cov.dtype.kind != 'f' or not np.isfinite(cov).all():
             raise fail(f"shape head: array 'shape_error_cov' of shape {cov.shape}, expected "
                        f'finite ({n}, {n})')
-        if (np.diag(cov) < 0).any() or not np.allclose(cov, cov.T, rtol=1e-6, atol=1e-9):
+        if not np.allclose(cov, cov.T, rtol=1e-6, atol=1e-9) or (
+                np.linalg.eigvalsh((cov + cov.T) / 2.0).min()
+                < -1e-9 * max(float(np.abs(cov).max()), 1.0)):
             raise fail("shape head: 'shape_error_cov' is not a covariance (symmetric, "
-                       'diagonal >= 0)')
+                       'positive semi-definite)')
         cov = cov.astype(np.float64)
     return ShapeHead(got['shape_centers'], got['shape_weights'], got['shape_intercept'],
                      got['shape_q90'], ref, gamma, alpha, tuple(outputs), blend, cov)

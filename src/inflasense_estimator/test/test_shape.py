@@ -355,6 +355,9 @@ def test_calibration_runs_set_the_disagreement_check():
      "'shape_error_cov' of shape"),
     (lambda a, m: a.__setitem__('shape_error_cov', a['shape_error_cov'] + np.triu(
         np.ones_like(a['shape_error_cov']), 1)), 'not a covariance'),
+    (lambda a, m: a.__setitem__('shape_error_cov', -np.eye(len(a['shape_error_cov']))
+                                + 0.5 * np.ones_like(a['shape_error_cov'])),
+     'not a covariance'),
     (lambda a, m: m['guard'].update(disagree_scale=[1.0, 2.0], disagree_threshold=3.0),
      'guard: bad disagreement check'),
     (lambda a, m: m['guard'].update(disagree_scale=[1.0, -2.0, 1.0], disagree_threshold=3.0),
@@ -433,7 +436,13 @@ def test_a_lid_measurement_moves_the_rings_as_their_errors_go_with_the_lids(trai
     assert np.array_equal(out[:3], y[:3]) and np.array_equal(out_sd[:3], sd[:3])
     others = np.setdiff1d(np.arange(3, n), [lid, ring])
     assert np.allclose(out[others], y[others], atol=1e-6)
-    assert out_sd[lid] == pytest.approx(0.01, rel=0.05) and out_sd[ring] < 0.2
+    # an output the update does not reach keeps its calibrated interval; the lid's and the
+    # ring's shrink by the update's variance ratio
+    untouched = np.setdiff1d(others, np.arange(lid, lid + 5))       # not measured either
+    assert np.allclose(out_sd[untouched], sd[untouched])
+    assert out_sd[lid] == pytest.approx(sd[lid] * np.sqrt(0.01 ** 2 / 9.0), rel=0.05)
+    assert out_sd[ring] == pytest.approx(sd[ring] * np.sqrt(0.01 / (9.0 * 0.25 + 0.01)),
+                                         rel=0.1)
     # without the moments only the lid moves, to the variance-weighted mean
     head.error_cov = None
     out2, out2_sd = head.condition_on_lid(y, sd, meas, sd[lid:lid + 5])
