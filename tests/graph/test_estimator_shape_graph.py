@@ -224,6 +224,16 @@ def test_with_the_lid_fit_each_feature_vector_waits_for_its_image_or_goes_withou
         info_pub.publish(info)
         return lid_values().get('lid_camera') == 'calibrated'
     wait_until(calibrated, 10, 'the node to take the calibration', poll=0.2)
+
+    def steady():
+        """Two reports in a row with the same count of fits: no warm-up image is still in the
+        chain (they come a second apart)."""
+        reps = [{kv.key: kv.value for kv in st.values}
+                for msg in probe.messages('/diagnostics') for st in msg.status
+                if 'estimator_node' in st.name]
+        return (len(reps) >= 2 and reps[-1].get('lid_camera') == 'calibrated'
+                and reps[-1].get('lid_fits') == reps[-2].get('lid_fits'))
+    wait_until(steady, 15, 'the count of lid fits to settle', poll=0.2)
     fits0 = int(lid_values()['lid_fits'])
     stamps = [2_000_000_000 + k * 10_000_000 for k in range(len(imgs))]
     for k, img in enumerate(imgs):
