@@ -120,13 +120,20 @@ def test_the_fit_finds_a_tilted_lid_from_a_start_off_by_mm_and_degrees(slip_m, t
     assert abs(fit.centre_mm[1] - lid[1]) < 1.0 and abs(fit.centre_mm[2] - lid[2]) < 1.0
 
 
-def test_the_paper_lid_shows_too_few_dots_and_a_blank_image_none():
+def test_the_paper_lid_matches_fewer_dots_than_the_dense_one_and_a_blank_image_none():
     st = _tilted()
-    ren = FisheyeRenderer(seed=5, lid_layout='paper')
     poses = _poses(st)
     lid = poses[-1]
-    fit = sim_fitter(ren).fit(ren.render(st), lid, poses[:-1])
-    assert not fit.accepted and fit.matched < MIN_MATCHED
+    fits = {}
+    for layout in ('paper', 'dense'):
+        ren = FisheyeRenderer(seed=5, lid_layout=layout)
+        fits[layout] = sim_fitter(ren).fit(ren.render(st), lid, poses[:-1])
+    assert fits['paper'].matched < fits['dense'].matched / 2
+    for fit in fits.values():          # an accepted fit is the lid's pose
+        assert fit.accepted
+        assert np.abs(fit.centre_mm - lid[:3]).max() < 0.5
+        assert np.abs(fit.rotvec_deg[:2] - lid[3:5]).max() < 0.2
+    ren = FisheyeRenderer(seed=5, lid_layout='paper')
     blank = sim_fitter(ren).fit(np.zeros((480, 640), np.uint8), lid, poses[:-1])
     assert not blank.accepted and blank.matched == 0
     assert np.array_equal(blank.rotvec_deg[:2], lid[3:5])       # the start, untouched
@@ -199,6 +206,47 @@ def test_the_fitters_projection_is_the_lids_dots_tilted_through_opencvs_camera()
     ref, _ = cv2.fisheye.projectPoints(world.reshape(-1, 1, 3), np.zeros(3), np.zeros(3),
                                        fitter.camera.K, fitter.camera.D)
     assert np.abs(fitter.project(p) - ref.reshape(-1, 2)).max() < 1e-6
+
+
+def test_blobs_taken_back_onto_the_sheet_are_the_stencils_dots():
+    fitter = sim_fitter(FisheyeRenderer())
+    for p in ([4.0, -2.0, 55.0, 6.0, -3.0, 0.0, 0.0, 0.0, 0.15],
+              [-6.0, 3.0, 12.0, -4.0, 2.0, 0.0, 0.0, 0.0, 0.0]):      # near the lens, flat
+        p = np.asarray(p)
+        px = fitter.project(p)
+        seen = np.isfinite(px).all(1)
+        back = fitter.on_sheet(px[seen], p)
+        assert seen.sum() > len(fitter.dots) / 2
+        assert np.abs(back - fitter.dots[seen] * 1e3).max() < 1e-6
+    # rays in front of the lens never meet a sheet behind it
+    below = np.r_[0.0, 0.0, -10.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.1]
+    assert np.isnan(fitter.on_sheet(np.array([[319.5, 239.5], [100.0, 200.0]]), below)).all()
+
+
+def test_dots_seen_obliquely_may_be_more_elongated():
+    fitter = sim_fitter(FisheyeRenderer())
+    far = np.r_[0.0, 0.0, 90.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.1]
+    near = np.r_[0.0, 0.0, 10.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    assert fitter.elongation_for(far) == pytest.approx(3.0)     # round dots: the floor
+    assert 5.0 < fitter.elongation_for(near) <= 12.0
+
+
+def test_the_fit_finds_a_lid_near_the_lens_whose_paint_slipped_far():
+    # a collapsed stack: the lid 12 mm above the lens, its slack paint slipped 8 mm along the
+    # weft and turned; each dot's image moves by another amount there
+    st = state_for(0.017, lateral_m=(0.002, -0.001), tilt=np.radians([3.0, -2.0]))
+    nu = np.zeros(NUISANCE_LEN)
+    nu[3 * SHEET_FIELDS + 0] = -0.008
+    nu[3 * SHEET_FIELDS + 2] = np.radians(2.0)
+    st = with_nuisance(st, tuple(nu))
+    ren = FisheyeRenderer(seed=5, lid_layout='dense')          # image noise and MJPEG on
+    poses = _poses(st)
+    lid = poses[-1]
+    start = lid + np.array([1.5, -1.0, 1.0, 2.0, -2.0, 0.0])
+    fit = sim_fitter(ren).fit(ren.render(st), start, poses[:-1])
+    assert fit.accepted and fit.matched >= MIN_MATCHED
+    assert tilt_error_deg(fit.rotvec_deg, lid[3:])[0] < 0.5
+    assert abs(fit.centre_mm[1] - lid[1]) < 1.0 and abs(fit.centre_mm[2] - lid[2]) < 1.0
 
 
 def test_the_fitters_stacked_projection_is_row_by_row():

@@ -6,14 +6,16 @@ combinations"). This module fits them:
 
 * :class:`FisheyeCamera`: the camera as calibrated (``sensor_msgs/CameraInfo``'s ``K`` and the
   equidistant ``D``, through ``cv2.fisheye``) and its turn from ``inflasense_base``.
-* :func:`detect_dots`: compact bright blobs against an eroded background.
+* :func:`detect_dots`: compact bright blobs against the background's morphological opening.
 * :class:`LidFitter`: the lid's dots projected from a starting pose (the shape head's estimate),
-  matched to the blobs seen through every lower cut-out by a vote over image offsets and turns,
-  then refined with shrinking gates by robust least squares over nine unknowns: the lid's
-  centre (3) and tilt (a rotation vector's x and y), its turn, the paint's slip in the sheet's
-  plane (2) and the slope of the lid's cone. A fit is accepted when at least ``MIN_MATCHED``
-  dots matched, and at least ``MIN_MATCHED_SHARE`` of those the fitted pose puts in view (a
-  wrong match explains only some of the dots it should see).
+  matched to the blobs seen through every lower cut-out by a vote over the paint's slip and
+  turn on the flat sheet (the blobs taken back through the starting pose's cone: near the lens,
+  a slip moves each dot's image by another amount), then refined with shrinking gates by
+  robust least squares over nine unknowns: the lid's centre (3) and tilt (a rotation vector's
+  x and y), its turn, the paint's slip in the sheet's plane (2) and the slope of the lid's
+  cone. A fit is accepted when at least ``MIN_MATCHED`` dots matched, and at least
+  ``MIN_MATCHED_SHARE`` of those the fitted pose puts in view (a wrong match explains only some
+  of the dots it should see).
 
 Layers are given as the shape head gives them: centre (mm) and rotation vector (deg), in
 ``inflasense_base``. :class:`LidPattern` is the stencil's file (``lid_pattern.yaml``, which
@@ -38,18 +40,30 @@ from inflasense_common.errors import ConfigError
 #: pose puts in view
 MIN_MATCHED = 20
 MIN_MATCHED_SHARE = 0.5
-#: blob detection: background erosion (px), least contrast (DN and share of the background),
-#: area (px) and elongation (ratio of the principal variances) of a dot
+#: blob detection: the background's opening (px: a dot is narrower, the dark fabric around the
+#: lid wider), least contrast (DN and share of the background), area (px) and elongation (ratio
+#: of the principal variances) of a dot facing the lens
 _ERODE_PX = 41
 _MIN_CONTRAST_DN = 10.0
 _MIN_CONTRAST_REL = 0.45
 _AREA_PX = (4, 3000)
 _MAX_ELONGATION = 3.0
-#: a crop's margin around its region (px): the erosion's and the blur's reach, and a dot's
-_CROP_PAD_PX = _ERODE_PX // 2 + 10 + 16
-#: the coarse match: turns tried (deg) and the offsets' histogram (half width, bin, px)
+#: a crop's margin around its region (px): the opening's reach (an erosion, then a dilation),
+#: the blur's, and a dot's
+_CROP_PAD_PX = 2 * (_ERODE_PX // 2) + 10 + 16
+#: dots seen obliquely (a lid near the lens) are ellipses: the elongation allowed is this
+#: margin over the pose's 90th percentile, at most the second value
+_ELONGATION_MARGIN = 1.5
+_MAX_ELONGATION_OBLIQUE = 12.0
+#: the coarse match: the blobs taken around the start's projection (px), the turns tried
+#: (deg), and the paint's slips on the flat sheet (the histogram's half width and bin, mm)
+_SEARCH_PX = 74.0
 _TURNS_DEG = np.arange(-10.0, 10.01, 1.25)
-_OFFSET_PX, _OFFSET_BIN_PX = 64, 2
+_SLIP_MM, _SLIP_BIN_MM = 16.0, 0.5
+#: the vote's scales of the sheet (the start's height off by up to 12 %), tried in this order
+#: until the best is backed by this share of the blobs
+_VOTE_SCALES = (1.0, 0.94, 1.06, 0.88, 1.12)
+_VOTE_ENOUGH = 0.3
 #: gates of the refinement (px), widest first; from the previous image's fit (tracking), fewer
 _GATES_PX = (10.0, 7.0, 5.0, 4.0, 3.0)
 _TRACK_GATES_PX = (5.0, 3.0)
@@ -149,29 +163,32 @@ class FisheyeCamera:
         return ray @ self.R
 
 
-def detect_dots(img: np.ndarray, roi: Sequence[float] | None = None) -> np.ndarray:
+def detect_dots(img: np.ndarray, roi: Sequence[float] | None = None,
+                max_elongation: float = _MAX_ELONGATION) -> np.ndarray:
     """Centres (N, 2) (px) of the compact bright blobs of an 8-bit image (mono or BGR),
     intensity-weighted; with ``roi`` (u0, v0, u1, v1 px), only those inside it, found in a
-    crop around it wide enough that they are the same as in the whole image."""
+    crop around it wide enough that they are the same as in the whole image.
+    ``max_elongation``: the largest ratio of a blob's principal variances (a dot seen
+    obliquely is an ellipse)."""
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     if roi is None:
-        return _detect(img)
+        return _detect(img, max_elongation)
     h, w = img.shape
     u0, v0, u1, v1 = (float(v) for v in roi)
     if not (u1 > u0 and v1 > v0 and u1 > 0 and v1 > 0 and u0 < w and v0 < h):
         return np.zeros((0, 2))
     x0, y0 = max(int(u0) - _CROP_PAD_PX, 0), max(int(v0) - _CROP_PAD_PX, 0)
     x1, y1 = min(int(u1) + 1 + _CROP_PAD_PX, w), min(int(v1) + 1 + _CROP_PAD_PX, h)
-    c = _detect(img[y0:y1, x0:x1]) + np.array([x0, y0], dtype=np.float64)
+    c = _detect(img[y0:y1, x0:x1], max_elongation) + np.array([x0, y0], dtype=np.float64)
     keep = (c[:, 0] >= u0) & (c[:, 0] <= u1) & (c[:, 1] >= v0) & (c[:, 1] <= v1)
     return c[keep]
 
 
-def _detect(img: np.ndarray) -> np.ndarray:
+def _detect(img: np.ndarray, max_elongation: float) -> np.ndarray:
     f = img.astype(np.float32)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (_ERODE_PX, _ERODE_PX))
-    bg = cv2.blur(cv2.erode(img, kernel), (21, 21)).astype(np.float32)
+    bg = cv2.blur(cv2.morphologyEx(img, cv2.MORPH_OPEN, kernel), (21, 21)).astype(np.float32)
     hi = f - bg
     mask = (hi > np.maximum(_MIN_CONTRAST_DN, _MIN_CONTRAST_REL * bg)).astype(np.uint8)
     n, lab, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
@@ -196,7 +213,7 @@ def _detect(img: np.ndarray) -> np.ndarray:
     half_tr = (cxx + cyy) / 2.0
     disc = np.sqrt(np.maximum(half_tr ** 2 - (cxx * cyy - cxy ** 2), 0.0))
     big, small = half_tr + disc, half_tr - disc
-    ok = sized & (sw > 0) & (small > 0) & (big <= _MAX_ELONGATION * small)
+    ok = sized & (sw > 0) & (small > 0) & (big <= max_elongation * small)
     return np.stack([mx[ok], my[ok]], axis=1)
 
 
@@ -303,6 +320,24 @@ class LidFitter:
         self.cutout_r = float(cutout_radius_m)
         self.slant = float(sheet_radius_m)
 
+    def elongation_for(self, p: np.ndarray) -> float:
+        """The largest elongation (ratio of principal variances) to take a blob for a dot at
+        the unknowns ``p``: dots seen obliquely are ellipses; ``_ELONGATION_MARGIN`` times the
+        90th percentile of those the pose puts in the image, within ``_MAX_ELONGATION`` (a lid
+        facing the lens) and ``_MAX_ELONGATION_OBLIQUE``."""
+        n = len(self.dots)
+        # each dot's image ellipse: its centre's and two edge points' projections (0.5 mm)
+        q = np.vstack([self.dots, self.dots + [5e-4, 0.0], self.dots + [0.0, 5e-4]])
+        px = LidFitter(self.camera, q, self.cutout_r, self.slant).project(p)
+        J = np.stack([px[n:2 * n] - px[:n], px[2 * n:] - px[:n]], axis=-1)      # (n, 2, 2)
+        J = J[np.isfinite(J).all(axis=(1, 2))]
+        if len(J) == 0:
+            return _MAX_ELONGATION
+        sv = np.linalg.svd(J, compute_uv=False)
+        ratio = (sv[:, 0] / np.maximum(sv[:, 1], 1e-12)) ** 2
+        return float(np.clip(_ELONGATION_MARGIN * np.percentile(ratio, 90), _MAX_ELONGATION,
+                             _MAX_ELONGATION_OBLIQUE))
+
     def project(self, p: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
         """Pixels (N, 2) of the lid's dots (those of ``idx``, or all) for the unknowns ``p``
         (see :data:`PRIOR_SD`); for a stack of unknowns (M, 9), (M, N, 2)."""
@@ -350,26 +385,79 @@ class LidFitter:
         if len(proj) == 0:
             return np.zeros((0, 2))
         lo, hi = proj.min(0) - margin_px, proj.max(0) + margin_px
-        return self.in_view(detect_dots(img, (lo[0], lo[1], hi[0], hi[1])), lower)
+        return self.in_view(detect_dots(img, (lo[0], lo[1], hi[0], hi[1]), self.elongation_for(p)),
+                            lower)
 
-    def _coarse(self, blobs: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray] | None:
-        """The turn (deg) and image offset (px) on which most dot-blob offsets agree; None
-        when no dot has a blob within the offsets searched."""
-        best, turn, shift = 0.0, 0.0, np.zeros(2)
-        bins = _OFFSET_PX // _OFFSET_BIN_PX * 2
-        stack = np.repeat(p[None], len(_TURNS_DEG), axis=0)
-        stack[:, 5] = _TURNS_DEG
-        for tr, proj in zip(_TURNS_DEG, self.project(stack), strict=True):
-            off = (blobs[None] - proj[:, None]).reshape(-1, 2)
-            off = off[np.isfinite(off).all(1) & (np.abs(off) < _OFFSET_PX).all(1)]
-            k2 = np.minimum(((off + _OFFSET_PX) // _OFFSET_BIN_PX).astype(np.intp), bins - 1)
+    def on_sheet(self, blobs: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """The blobs (N, 2 px) taken back onto the flat sheet (mm, the stencil's frame, before
+        turn and slip) through the lid's cone at the unknowns ``p``; NaN rows for rays that
+        miss it. The inverse of :meth:`project` for zero turn and slip."""
+        rays = self.camera.rays(blobs)
+        R = _tilt_matrices(p[3:4], p[4:5])[0]
+        o = R.T @ (-np.asarray(p[:3], dtype=np.float64) * 1e-3)     # the lens, lid frame
+        lx, ly, lz = (rays @ R).T
+        sin_a = float(np.clip(p[8], 0.0, 0.95))
+        cos_a = math.sqrt(1.0 - sin_a * sin_a)
+        s2 = (sin_a / cos_a) ** 2
+        # the cone z = -tan(a) * hypot(x, y) (z <= 0): the nearest crossing in front of the lens
+        A = lz * lz - s2 * (lx * lx + ly * ly)
+        B = 2.0 * (o[2] * lz - s2 * (o[0] * lx + o[1] * ly))
+        C = o[2] ** 2 - s2 * (o[0] ** 2 + o[1] ** 2)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            root = np.sqrt(np.maximum(B * B - 4.0 * A * C, 0.0))    # 0 on a flat lid
+            ts = np.stack([(-B - root) / (2.0 * A), (-B + root) / (2.0 * A)])
+        zs = o[2] + ts * lz
+        ts[~(np.isfinite(ts) & (ts > 0) & (zs <= 1e-9))] = np.inf
+        t = ts.min(axis=0)
+        hx, hy = o[0] + t * lx, o[1] + t * ly
+        out = np.stack([hx, hy], axis=1) / cos_a * 1e3       # slant distance kept: flat sheet
+        out[~np.isfinite(t)] = np.nan
+        return out
+
+    def _coarse(self, blobs: np.ndarray, p: np.ndarray
+                ) -> tuple[float, np.ndarray, float] | None:
+        """The turn (deg), paint slip (mm) and scale on which most dot-blob offsets agree on
+        the flat sheet (the blobs taken back through the start's cone); None when no dot has a
+        blob within the slips searched.
+
+        A start too near or too far takes the blobs back onto a sheet scaled by the ratio of
+        the heights (about the lens's axis, which differs from scaling about the lid's centre
+        by a slip). The scales of ``_VOTE_SCALES`` are tried in turn until the best vote is
+        backed by ``_VOTE_ENOUGH`` of the blobs."""
+        q = self.on_sheet(blobs, p)
+        q = q[np.isfinite(q).all(1)]
+        if len(q) == 0:
+            return None
+        best: tuple[int, float, np.ndarray, float] | None = None
+        for scale in _VOTE_SCALES:
+            turn, slip, support = self._vote(q * scale)
+            if best is None or support > best[0]:
+                best = (support, turn, slip, scale)
+            if best[0] >= _VOTE_ENOUGH * len(q):
+                break
+        return None if best[0] == 0 else best[1:]
+
+    def _vote(self, q: np.ndarray) -> tuple[float, np.ndarray, int]:
+        """(turn deg, slip mm, support): the histogram's peak over turns and slips of the
+        offsets from the sheet points ``q`` (mm) to the stencil's dots, and how many offsets
+        lie within a bin of it."""
+        dots = self.dots * 1e3
+        best, turn, slip, near = -1.0, 0.0, np.zeros(2), np.zeros((0, 2))
+        bins = int(round(2 * _SLIP_MM / _SLIP_BIN_MM))
+        for tr in _TURNS_DEG:
+            c, s = math.cos(math.radians(tr)), math.sin(math.radians(tr))
+            qt = q @ np.array([[c, s], [-s, c]])       # each row turned by tr
+            off = (dots[:, None] - qt[None]).reshape(-1, 2)
+            off = off[(np.abs(off) < _SLIP_MM).all(1)]
+            k2 = np.minimum(((off + _SLIP_MM) // _SLIP_BIN_MM).astype(np.intp), bins - 1)
             hist = np.bincount(k2[:, 0] * bins + k2[:, 1], minlength=bins * bins)
             hist = cv2.GaussianBlur(hist.reshape(bins, bins).astype(np.float32), (0, 0), 0.8)
             k = np.unravel_index(int(hist.argmax()), hist.shape)
             if hist[k] > best:
-                best, turn = float(hist[k]), float(tr)
-                shift = (np.array(k, float) + 0.5) * _OFFSET_BIN_PX - _OFFSET_PX
-        return None if best <= 0.0 else (turn, shift)
+                best, turn, near = float(hist[k]), float(tr), off
+                slip = (np.array(k, float) + 0.5) * _SLIP_BIN_MM - _SLIP_MM
+        support = int((np.abs(near - slip) <= _SLIP_BIN_MM).all(1).sum()) if best > 0 else 0
+        return turn, slip, support
 
     def fit(self, img: np.ndarray, lid: Sequence[float], lower: Sequence[np.ndarray],
             previous: LidFit | None = None) -> LidFit:
@@ -392,31 +480,31 @@ class LidFitter:
             blobs = self._blobs(img, previous.params, _TRACK_GATES_PX[0] + 2.0, lower)
             prior = np.r_[p0[:5], previous.params[5:]]
             out = (None if len(blobs) < 6 else
-                   self._refine(img, blobs, previous.params.copy(), prior, np.zeros(2),
-                                _TRACK_GATES_PX, lower))
+                   self._refine(img, blobs, previous.params.copy(), prior, _TRACK_GATES_PX,
+                                lower))
             if out is not None and out.accepted:
                 return LidFit(out.centre_mm, out.rotvec_deg, out.matched, out.residual_px,
                               True, out.params, tracked=True)
         # the vote may move the projection by up to its offsets, the first gate beyond that
-        blobs = self._blobs(img, p0, _OFFSET_PX + _GATES_PX[0], lower)
+        blobs = self._blobs(img, p0, _SEARCH_PX, lower)
         if len(blobs) < 6:
             return none
         coarse = self._coarse(blobs, p0)
         if coarse is None:
             return none
         p = p0.copy()
-        p[5], shift = coarse
-        out = self._refine(img, blobs, p, p0, shift, _GATES_PX, lower)
+        p[5], p[6:8], scale = coarse
+        p[2] *= scale
+        out = self._refine(img, blobs, p, p0, _GATES_PX, lower)
         return none if out is None else out
 
     def _refine(self, img: np.ndarray, blobs: np.ndarray, p: np.ndarray, p0: np.ndarray,
-                shift: np.ndarray, gates: Sequence[float], lower: Sequence[np.ndarray]
-                ) -> LidFit | None:
-        """Match and fit with each gate in turn from ``p`` (the prior's centre ``p0``, the
-        first match moved by ``shift`` px); None when a gate matches fewer than 5 dots."""
+                gates: Sequence[float], lower: Sequence[np.ndarray]) -> LidFit | None:
+        """Match and fit with each gate in turn from ``p`` (the prior's centre ``p0``); None
+        when a gate matches fewer than 5 dots."""
         idx = bj = np.zeros(0, int)
         for gate in gates:
-            d = np.linalg.norm(self.project(p)[:, None, :] + shift - blobs[None], axis=2)
+            d = np.linalg.norm(self.project(p)[:, None, :] - blobs[None], axis=2)
             d[~np.isfinite(d)] = np.inf
             j = d.argmin(1)
             ok = d[np.arange(len(d)), j] < gate
@@ -440,7 +528,6 @@ class LidFitter:
                 return np.vstack([J, np.diag(1.0 / PRIOR_SD)])
             p = least_squares(res, p, jac=jac, loss='soft_l1', f_scale=1.5,
                               max_nfev=_MAX_NFEV).x
-            shift = np.zeros(2)
         proj = self.project(p)
         rms = float(np.sqrt(np.mean((proj[idx] - blobs[bj]) ** 2)))
         h, w = img.shape[:2]
