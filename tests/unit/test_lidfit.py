@@ -59,6 +59,12 @@ def test_the_calibrated_camera_is_the_renderers():
     assert np.isnan(cam.project(np.array([[0.0, 0.0, -0.01]]))).all()   # behind the lens
     with pytest.raises(ValueError, match='equidistant'):
         FisheyeCamera.from_camera_info({**ren.camera_info(), 'distortion_model': 'plumb_bob'})
+    # the message itself, as estimator_node gets it, is the same camera
+    from sensor_msgs.msg import CameraInfo
+    info = ren.camera_info()
+    msg = CameraInfo(k=info['K'], d=info['D'], distortion_model=info['distortion_model'])
+    from_msg = FisheyeCamera.from_camera_info(msg, ren.mount_rotation)
+    assert np.array_equal(from_msg.project(p), cam.project(p))
 
 
 def _tilted(slip_m: float = 0.0, turn_deg: float = 0.0):
@@ -292,6 +298,15 @@ def test_the_lid_pattern_file_round_trips_and_bad_files_are_one_line(tmp_path):
             LidPattern.load(tmp_path / name)
         msg = str(exc.value)
         assert name in msg and '\n' not in msg
+
+
+def test_a_model_without_a_shape_head_cannot_start_the_fit():
+    from types import SimpleNamespace
+
+    from inflasense_estimator.lidfit import require_shape_head
+    with pytest.raises(ConfigError, match=r'^--lid-pattern: .* m\.npz has none$'):
+        require_shape_head(SimpleNamespace(shape=None), 'm.npz', '--lid-pattern')
+    require_shape_head(SimpleNamespace(shape=object()), 'm.npz', '--lid-pattern')
 
 
 def test_the_fit_schedule_fits_once_a_period_and_carries_the_last_correction_a_while():

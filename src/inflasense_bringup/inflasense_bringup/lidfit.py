@@ -192,9 +192,7 @@ def study_bag(bag: str | Path, model_path: str | Path, every: int = 1, track: bo
             raise ConfigError(f'{bag}: no /camera/camera_info (the camera\'s calibration)')
         info = deserialize(info.data, info.msgtype)
         try:
-            cam = FisheyeCamera.from_camera_info(
-                {'K': list(info.k), 'D': list(info.d),
-                 'distortion_model': info.distortion_model}, mount_rotation(float(yaw)))
+            cam = FisheyeCamera.from_camera_info(info, mount_rotation(float(yaw)))
         except ValueError as exc:
             raise ConfigError(f'{bag}: /camera/camera_info: {exc}') from None
         fitter = fitter_for(cam, layout)

@@ -26,9 +26,10 @@ every period of image time (:class:`FitSchedule`, :mod:`inflasense_estimator.nod
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -119,9 +120,13 @@ class FisheyeCamera:
                   else np.asarray(base_to_camera, dtype=np.float64).reshape(3, 3))
 
     @classmethod
-    def from_camera_info(cls, info: dict, base_to_camera: np.ndarray | None = None
+    def from_camera_info(cls, info: Any, base_to_camera: np.ndarray | None = None
                          ) -> FisheyeCamera:
-        """From a CameraInfo's content as a dict (``K``/``k`` and ``D``/``d``)."""
+        """From a ``sensor_msgs/CameraInfo`` message, or its content as a dict (``K``/``k``
+        and ``D``/``d``)."""
+        if not isinstance(info, Mapping):
+            info = {'k': list(info.k), 'd': list(info.d),
+                    'distortion_model': info.distortion_model}
         k = info.get('K', info.get('k'))
         d = info.get('D', info.get('d'))
         model = info.get('distortion_model', 'equidistant')
@@ -219,6 +224,14 @@ def _detect(img: np.ndarray, max_elongation: float) -> np.ndarray:
 
 #: the first line's format name of a lid pattern file
 LID_PATTERN_FORMAT = 'inflasense_lid_pattern_v1'
+
+
+def require_shape_head(model: Any, model_path: Any, what: str) -> None:
+    """Raise :class:`ConfigError` (one line, beginning with ``what``: the parameter or option
+    that asks for the fit) unless ``model`` has a shape head, which the lid fit starts from."""
+    if model.shape is None:
+        raise ConfigError(f'{what}: the lid fit starts from the shape head, and {model_path} '
+                          'has none')
 
 
 @dataclass(frozen=True)
@@ -579,4 +592,4 @@ class FitSchedule:
 
 __all__ = ['LID_PATTERN_FORMAT', 'MIN_MATCHED', 'MIN_MATCHED_SHARE', 'PRIOR_SD', 'FisheyeCamera',
            'FitSchedule', 'LidFit', 'LidFitter', 'LidPattern', 'detect_dots', 'matrix_rotvec',
-           'rotvec_matrix']
+           'require_shape_head', 'rotvec_matrix']

@@ -49,7 +49,7 @@ from sensor_msgs.msg import CameraInfo, Image
 
 from inflasense_common.contract import qos
 from inflasense_common.diagnostics import Diagnostics, RateCounter, stream_status
-from inflasense_common.errors import ConfigError, InflasenseError
+from inflasense_common.errors import InflasenseError
 from inflasense_common.graph_node import GraphNode
 from inflasense_common.images import image_to_array
 from inflasense_common.lockstep import LockstepReporter
@@ -59,7 +59,7 @@ from inflasense_common.params import check, declare_config
 from inflasense_common.stamps import to_ns
 from inflasense_features.features import blocks_to_features
 
-from .lidfit import FisheyeCamera, FitSchedule, LidFit, LidPattern
+from .lidfit import FisheyeCamera, FitSchedule, LidFit, LidPattern, require_shape_head
 from .model import PositionModel
 from .shape import layer_slice, rotvec_deg_to_quat
 
@@ -150,9 +150,7 @@ class EstimatorNode(GraphNode):
                                                       qos('/estimate/quality'))
         self._lid = None
         if self.cfg.lid_pattern_file:
-            if self.shape is None:
-                raise ConfigError(f'lid_pattern_file: the lid fit starts from the shape head, '
-                                  f'and {self.cfg.model_path} has none')
+            require_shape_head(self.model, self.cfg.model_path, 'lid_pattern_file')
             self._lid = LidPattern.load(self.cfg.lid_pattern_file)
             self._lid_sd = np.r_[self.cfg.lid_fit_sd_mm, self.cfg.lid_fit_sd_deg]
             self._fitter = None
@@ -245,8 +243,7 @@ class EstimatorNode(GraphNode):
             return
         self._camera_key = key
         try:
-            cam = FisheyeCamera.from_camera_info({'K': list(msg.k), 'D': list(msg.d),
-                                                  'distortion_model': msg.distortion_model})
+            cam = FisheyeCamera.from_camera_info(msg)
         except ValueError as exc:
             self._fitter = None
             self.last_error = f'/camera/camera_info: {exc}; no lid fit'
@@ -278,8 +275,6 @@ class EstimatorNode(GraphNode):
     def _fit_lid(self, image: Image, y: np.ndarray) -> LidFit | None:
         """The lid fitted in ``image`` from the head's output row ``y``; None when no fit ran or
         it was not accepted."""
-        if self._fitter is None:
-            return None
         try:
             img = image_to_array(image)
         except InflasenseError as exc:

@@ -193,8 +193,8 @@ class ShapeHead:
         var = prior - np.einsum('ij,jk,ik->i', K, Hm, P)
         # each calibrated standard deviation shrinks as the update shrinks its variance; one
         # the update does not reach keeps its calibrated value
-        ratio = np.where(prior > 0, np.clip(var, 0.0, None) / np.where(prior > 0, prior, 1.0),
-                         1.0)
+        ratio = np.ones_like(prior)
+        np.divide(np.clip(var, 0.0, None), prior, out=ratio, where=prior > 0)
         out_sd = np.array(sd, dtype=np.float64)
         out_sd[3:] = out_sd[3:] * np.sqrt(ratio[3:])
         return out, out_sd

@@ -410,25 +410,30 @@ def generate(out: str | Path, spec: GenerateSpec,
             'workers': workers, 'meta': meta}
 
 
-def _pattern_seed(factory: Callable[[int], Any]) -> int:
-    """The pattern seed of the renderers ``factory`` makes (as :func:`_mount_yaw` reads it)."""
+def _renderer_keyword(factory: Callable[[int], Any], name: str, default: Any) -> Any:
+    """The keyword ``name`` of the renderers ``factory`` makes: ``default`` for the default
+    renderer, the value in a ``functools.partial`` over a keyword dict (as ``inflasense
+    ablation`` builds; ``default`` when it has none); None when it cannot be known."""
+    if factory is default_renderer:
+        return default
     args = getattr(factory, 'args', ())
     if args and isinstance(args[0], dict):
-        return int(args[0].get('pattern_seed', PATTERN_SEED))
-    return PATTERN_SEED
+        return args[0].get(name, default)
+    return None
+
+
+def _pattern_seed(factory: Callable[[int], Any]) -> int:
+    """The pattern seed of the renderers ``factory`` makes (the default one when unknown)."""
+    seed = _renderer_keyword(factory, 'pattern_seed', PATTERN_SEED)
+    return PATTERN_SEED if seed is None else int(seed)
 
 
 def _mount_yaw(factory: Callable[[int], Any]) -> float | None:
-    """The camera's turn in its seat in the renderers ``factory`` makes: the default renderer's,
-    or that of a ``functools.partial`` over a keyword dict (as ``inflasense ablation`` builds);
-    None when it cannot be known."""
+    """The camera's turn in its seat in the renderers ``factory`` makes; None when it cannot be
+    known."""
     from .camera_model import MOUNT_YAW_RAD
-    if factory is default_renderer:
-        return MOUNT_YAW_RAD
-    args = getattr(factory, 'args', ())
-    if args and isinstance(args[0], dict):
-        return float(args[0].get('mount_yaw_rad', MOUNT_YAW_RAD))
-    return None
+    yaw = _renderer_keyword(factory, 'mount_yaw_rad', MOUNT_YAW_RAD)
+    return None if yaw is None else float(yaw)
 
 
 def made_by_this_simulator(bag: str | Path, lid_layout: str = DEFAULT_LID_LAYOUT) -> bool:

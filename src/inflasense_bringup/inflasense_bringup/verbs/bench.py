@@ -148,12 +148,13 @@ def run_sections(args: argparse.Namespace) -> dict[str, Any]:
                 from inflasense_analysis.bench_record import record_benchmark
                 out = record_benchmark(CLI, duration_s=args.record_seconds)
             elif sec in ('graph', 'graph_lid'):
+                from inflasense_sim.dataset import LID_PATTERN_FILE
                 images = need_images()
                 lid = None
                 if sec == 'graph_lid':
-                    lid = images / 'lid_pattern.yaml'
+                    lid = images / LID_PATTERN_FILE
                     if not lid.is_file():
-                        raise BenchError(f'{images}: no lid_pattern.yaml beside the images '
+                        raise BenchError(f'{images}: no {LID_PATTERN_FILE} beside the images '
                                          '(inflasense generate writes it)')
                 out = graph_benchmark(need_model(), images,
                                       fps=args.fps if lid is None else args.lid_fps,

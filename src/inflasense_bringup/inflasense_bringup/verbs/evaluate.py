@@ -49,6 +49,7 @@ def main(args: argparse.Namespace) -> int:
     from inflasense_analysis.replay import replay
     from inflasense_bag.bagio import require_topics
     from inflasense_estimator.dataset import IMAGE_TOPIC, TRUTH_TOPIC
+    from inflasense_estimator.lidfit import LidPattern, require_shape_head
     from inflasense_estimator.model import PositionModel
 
     bag = args.bag
@@ -62,7 +63,6 @@ def main(args: argparse.Namespace) -> int:
         from inflasense_tof.calibration import TofCalibration
         cal = TofCalibration.load(args.tof_calibration)
     if args.lid_pattern:
-        from inflasense_estimator.lidfit import LidPattern
         LidPattern.load(args.lid_pattern)            # a bad file: one line, before the nodes
         if not args.model:
             raise InflasenseError('--lid-pattern goes with --model (the replay fits the lid)')
@@ -72,9 +72,7 @@ def main(args: argparse.Namespace) -> int:
         result['model'] = str(args.model)
         result['S'] = model.S
         if args.lid_pattern:
-            if model.shape is None:
-                raise InflasenseError(f'--lid-pattern: the lid fit starts from the shape head, '
-                                      f'and {args.model} has none')
+            require_shape_head(model, args.model, '--lid-pattern')
             result['lid_pattern'] = str(args.lid_pattern)
         rep = replay(bag, args.model, model.S, rate=args.rate, lid_pattern=args.lid_pattern,
                      log=lambda m: print(m, file=sys.stderr))
